@@ -1,0 +1,1 @@
+# protocol: see design.md

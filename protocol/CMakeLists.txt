@@ -1,1 +1,8 @@
-# protocol: see design.md
+# The daemon's control protocol and the rig/plan file formats shared by goniod, gonio-sim and
+# gonioctl: message types, JSON codec, parsers. No sockets.
+file(GLOB_RECURSE GONIO_PROTOCOL_SOURCES CONFIGURE_DEPENDS src/*.cpp)
+add_library(gonio_protocol ${GONIO_PROTOCOL_SOURCES})
+target_include_directories(gonio_protocol PUBLIC include)
+target_link_libraries(gonio_protocol
+  PUBLIC nlohmann_json::nlohmann_json
+  PRIVATE tomlplusplus::tomlplusplus gonio_warnings)

@@ -1,4 +1,4 @@
-# One test executable per part; gtest_discover_tests registers every case with CTest.
+# Mirrors the tree. gonio_test builds one executable; gtest_discover_tests registers every case.
 function(gonio_test name)
   cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})
   add_executable(${name} ${ARG_SOURCES})
@@ -6,4 +6,8 @@ function(gonio_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endfunction()
 
-add_subdirectory(analysis)
+foreach(part support analysis protocol drivers/modbus drivers/detector simulators daemon integration)
+  if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${part}/CMakeLists.txt)
+    add_subdirectory(${part})
+  endif()
+endforeach()

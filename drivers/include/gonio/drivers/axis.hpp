@@ -1,0 +1,45 @@
+// Axis trait: a handful of operations plus lifecycle (design.md, example 1). Angles in radians.
+#pragma once
+
+#include <cstdint>
+
+#include "gonio/drivers/result.hpp"
+
+namespace gonio::drivers {
+
+struct AxisFaults {
+  bool stall = false;
+  bool following_error = false;
+  bool limit = false;          // a hard limit switch is active
+  bool communication = false;  // the controller cannot be reached or answers garbage
+  bool any() const { return stall || following_error || limit || communication; }
+};
+
+struct AxisState {
+  double position = 0.0;  // encoder read-back, radians
+  bool moving = false;
+  bool in_position = false;
+  bool homed = false;
+  AxisFaults faults;
+};
+
+struct AxisSettings {
+  double speed = 0.0;         // rad/s
+  double acceleration = 0.0;  // rad/s^2
+  double soft_min = 0.0, soft_max = 0.0;  // radians; move_to refuses targets outside
+  double backlash = 0.0;      // radians of take-up travel past the target
+  int backlash_side = +1;     // approach every target from below (+1: moving up) or above (-1)
+  double in_position_window = 0.0;  // radians
+};
+
+class Axis {
+ public:
+  virtual ~Axis() = default;
+  virtual Status configure(const AxisSettings& settings) = 0;
+  virtual Status home() = 0;                   // starts homing; poll until homed
+  virtual Status move_to(double target) = 0;   // starts a move (with backlash take-up)
+  virtual Status stop() = 0;                   // decelerates at once
+  virtual Result<AxisState> poll() = 0;
+};
+
+}  // namespace gonio::drivers

@@ -1,0 +1,1 @@
+#include "gonio/protocol/version.hpp"

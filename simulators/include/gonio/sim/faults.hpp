@@ -1,0 +1,87 @@
+// Scripted faults (design.md example 3). A fault script is a TOML file of [[fault]] tables:
+//
+//   [[fault]]
+//   kind = "modbus.timeout"  # see FaultKind below for every kind
+//   unit = 1                 # Modbus unit id / axis (omit: any unit); ignored for detector kinds
+//   after = 20               # the fault first fires at the (after+1)-th event of its site
+//   count = 3                # fires this many times in a row (default 1)
+//   probability = 0.0        # instead of after/count: each event fires with this chance (seeded)
+//   code = 6                 # Modbus exception code (modbus.exception), default 4
+//   duration = 2.0           # rig seconds (detector.disconnect), default 1
+//   rate = 0.05              # source.drift: fractional power change per rig hour
+//
+// Sites count their own events: a Modbus request to a unit (modbus.*), a move command to an axis
+// (axis.*: reboot, stall, limit fire *during* the (after+1)-th move), a detector query
+// (detector.*). The same script and seed give the same faults.
+#pragma once
+
+#include <cstdint>
+#include <mutex>
+#include <optional>
+#include <random>
+#include <string>
+#include <vector>
+
+namespace gonio::sim {
+
+enum class FaultKind {
+  modbus_timeout,      // request swallowed, no reply
+  modbus_crc,          // reply with a corrupted CRC (RTU) / garbled frame (TCP)
+  modbus_exception,    // exception reply with `code`
+  modbus_drop,         // TCP connection closed by the server
+  axis_reboot,         // controller reboots mid-move: position and homing lost
+  axis_stall,          // the motor stalls mid-move: stall fault bit, axis stops
+  axis_limit,          // a hard limit switch trips mid-move
+  detector_disconnect, // the detector goes away for `duration` rig seconds
+  detector_garble,     // one reply is garbled
+  detector_truncate,   // one reply is cut short (no terminator)
+  detector_saturate,   // readings overload
+  source_drift,        // source power drifts by `rate` per rig hour
+};
+
+enum class FaultSite { modbus, axis, detector, source };
+
+struct Fault {
+  FaultKind kind{};
+  std::optional<int> unit;
+  std::int64_t after = 0;
+  std::int64_t count = 1;
+  double probability = 0.0;
+  int code = 4;
+  double duration = 1.0;
+  double rate = 0.0;
+};
+
+FaultSite site_of(FaultKind kind);
+std::optional<FaultKind> fault_kind_from_string(const std::string& name);
+const char* to_string(FaultKind kind);
+
+class FaultScript {
+ public:
+  FaultScript() = default;  // no faults
+  FaultScript(std::vector<Fault> faults, std::uint64_t seed);
+
+  // Parses a script file; throws std::runtime_error naming file:line and what is wrong.
+  static FaultScript load(const std::string& path, std::uint64_t seed);
+  static FaultScript parse(const std::string& text, const std::string& source_name,
+                           std::uint64_t seed);
+
+  // Counts one event at `site` for `unit` (-1: no unit) and returns the fault that fires on it.
+  std::optional<Fault> on_event(FaultSite site, int unit);
+
+  // The drift rate of source power per rig hour (0 when none is scripted).
+  double source_drift_rate() const;
+
+  const std::vector<Fault>& faults() const { return faults_; }
+
+ private:
+  std::vector<Fault> faults_;
+  std::vector<std::int64_t> remaining_;  // per fault: how many more times it fires
+  std::vector<std::int64_t> seen_;       // per (site, unit) counters, flattened
+  std::mt19937_64 rng_;
+  std::mutex mutex_;
+  std::int64_t& counter(FaultSite site, int unit);
+  std::vector<std::pair<std::pair<int, int>, std::int64_t>> counters_;
+};
+
+}  // namespace gonio::sim

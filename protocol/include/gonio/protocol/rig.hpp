@@ -1,0 +1,204 @@
+// The rig file (docs/rig-file.md): one TOML file describing the rig, read by goniod and gonio-sim
+// alike, so the two always describe the same rig. Degrees, mm and nm in the file; radians, metres
+// and seconds in this struct. parse_rig validates everything before anything connects.
+#pragma once
+
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+#include <utility>
+#include <vector>
+
+#include <nlohmann/json_fwd.hpp>
+
+namespace gonio::protocol {
+
+// "FILE:LINE:COL: what is wrong (what to do)".
+class RigError : public std::runtime_error {
+ public:
+  RigError(const std::string& message, std::string file, int line, int column)
+      : std::runtime_error(message), file_(std::move(file)), line_(line), column_(column) {}
+  const std::string& file() const { return file_; }
+  int line() const { return line_; }      // 1-based; 0 when the problem has no single place
+  int column() const { return column_; }  // 1-based; 0 likewise
+
+ private:
+  std::string file_;
+  int line_ = 0;
+  int column_ = 0;
+};
+
+enum class Kinematics { in_plane, out_of_plane };
+enum class AxisRole { sample_rotation, detector_arm, detector_elevation, sample_azimuth };
+enum class AxisDriver { modbus_tcp, modbus_rtu };
+enum class BacklashSide { below, above };  // approach every target from this side
+enum class WordOrder { high_first, low_first };
+enum class ForbiddenKind { detector_near_source, sample_grazing, arm_collision };
+enum class DetectorTransport { serial, tcp, usbtmc };
+enum class LitFrom { air, glass };
+enum class DetectorMode { power, radiance };
+enum class BtdfConvention { incident, transmitted };
+enum class SampleModel { ggx, beckmann, phong };
+
+struct Limits {
+  double min = 0.0;  // radians
+  double max = 0.0;
+  bool contains(double angle) const { return angle >= min && angle <= max; }
+  bool operator==(const Limits&) const = default;
+};
+
+struct AxisConfig {
+  std::string name;
+  AxisRole role = AxisRole::sample_rotation;
+  AxisDriver driver = AxisDriver::modbus_tcp;
+  std::string endpoint;  // modbus-tcp: "host:port" (port 0: gonio-sim picks one); rtu: device path
+  int baud = 0;          // modbus-rtu only (0 for tcp)
+  int unit = 1;          // Modbus unit id, 1..247
+  std::string profile = "gonio-default";  // register map, docs/register-map.md
+  WordOrder word_order = WordOrder::high_first;
+  double steps_per_radian = 0.0;
+  double speed = 0.0;         // rad/s
+  double acceleration = 0.0;  // rad/s^2
+  Limits soft_limits;         // radians; no target may lie outside
+  Limits hard_limits;         // where the limit switches sit
+  double home_position = 0.0;  // radians: where the home switch is
+  bool absolute_encoder = false;
+  double backlash = 0.0;  // radians of take-up travel
+  BacklashSide backlash_side = BacklashSide::below;
+  double in_position_window = 0.0;  // radians
+  double settle = 0.0;              // seconds after in-position before a reading
+  bool operator==(const AxisConfig&) const = default;
+};
+
+struct ForbiddenZone {
+  std::string name;
+  ForbiddenKind kind = ForbiddenKind::detector_near_source;
+  // detector_near_source: the detector arm within min_separation of the source direction.
+  // arm_collision: |angle(axes[0]) - angle(axes[1]) - offset| < min_separation (both arms turn
+  // about the same vertical axis, so their lab angles must stay apart).
+  double min_separation = 0.0;  // radians
+  // sample_grazing: |theta_i| or |theta_o| within margin of 90 deg.
+  double margin = 0.0;  // radians
+  std::vector<std::string> axes;  // arm_collision: the two axis names
+  double offset = 0.0;            // arm_collision: radians
+  bool operator==(const ForbiddenZone&) const = default;
+};
+
+struct DetectorConfig {
+  DetectorTransport transport = DetectorTransport::tcp;
+  std::string endpoint;  // serial: device path; tcp: "host:port" (port 0: gonio-sim picks);
+                         // usbtmc: "VID:PID[:serial]" (hex)
+  int baud = 0;          // serial only
+  std::string identity;  // *IDN? must start with this
+  std::vector<double> ranges;  // full scale of each range, amperes, increasing
+  std::vector<double> gains;   // calibrated gain of each range (same length as ranges)
+  double range_settle = 0.05;  // seconds after every range change
+  double timeout = 2.0;        // seconds per query
+  bool operator==(const DetectorConfig&) const = default;
+};
+
+struct ApertureConfig {
+  double detector_radius = 0.0;    // metres: the detector's limiting aperture
+  double detector_distance = 0.0;  // metres from the sample
+  double source_divergence = 0.0;  // radians, half-angle of the incident beam
+  // Half-angle the detector aperture subtends at the sample.
+  double half_angle() const;
+  bool operator==(const ApertureConfig&) const = default;
+};
+
+struct SampleConfig {
+  std::string name;
+  double index = 1.5;  // refractive index of the sample (and of the glass side)
+  LitFrom lit_from = LitFrom::air;
+  double hemisphere_index = 1.5;  // the index-matched hemisphere
+  DetectorMode detector_mode = DetectorMode::power;
+  BtdfConvention btdf_convention = BtdfConvention::incident;
+  double wavelength = 633e-9;  // metres
+  bool isotropic = true;
+  bool operator==(const SampleConfig&) const = default;
+};
+
+struct StorageConfig {
+  std::string path = "gonio.db";
+  bool operator==(const StorageConfig&) const = default;
+};
+
+struct ApiConfig {
+  std::string listen = "127.0.0.1:8750";
+  std::string token_file = "goniod.token";
+  bool operator==(const ApiConfig&) const = default;
+};
+
+// [simulator]: read by gonio-sim only; goniod ignores it (it is still validated).
+struct SimulatorConfig {
+  double source_power = 1.0e-3;  // amperes the detector reads looking straight into the beam
+  double source_drift = 0.0;     // fractional change of source power per rig hour
+  double dark_current = 2.0e-12;  // amperes
+  double read_noise = 5.0e-13;    // amperes rms per reading
+  bool shot_noise = true;
+  double relative_noise = 0.002;   // source flicker, fraction rms per reading
+  double encoder_noise = 0.0;      // radians rms
+  double following_error = 0.0;    // radians rms while moving
+  int rtu_baud = 115200;           // byte timing of simulated RTU lines
+  // The simulated sample (the ground truth); gonio-sim's --sample-model/--alpha/--eta/--lit-from
+  // override these. eta defaults to [sample] index, lit_from to [sample] lit_from.
+  SampleModel model = SampleModel::ggx;
+  double alpha = 0.394;
+  std::optional<double> eta;
+  std::optional<LitFrom> lit_from;
+  bool operator==(const SimulatorConfig&) const = default;
+};
+
+struct Rig {
+  std::string name;
+  Kinematics kinematics = Kinematics::in_plane;
+  std::vector<AxisConfig> axes;
+  std::vector<ForbiddenZone> forbidden;
+  DetectorConfig detector;
+  ApertureConfig aperture;
+  SampleConfig sample;
+  StorageConfig storage;
+  ApiConfig api;
+  SimulatorConfig simulator;
+  std::string source_name;  // the file it was read from (not compared)
+
+  // The axis with this role, or nullptr.
+  const AxisConfig* axis(AxisRole role) const;
+  const AxisConfig* axis_named(std::string_view axis_name) const;
+};
+
+// Parses and validates a rig file; throws RigError naming FILE:LINE:COL, what is wrong and what
+// to do. source_name is the file name used in messages.
+Rig parse_rig(std::string_view text, const std::string& source_name);
+// Reads the file and parses it; a file that cannot be read is a RigError too.
+Rig load_rig(const std::string& path);
+
+// A complete rig file that parses back to the same Rig (to within rounding of degree conversions).
+std::string to_toml(const Rig& rig);
+// The rig in the API's units (degrees, mm, nm), for GET /v1/rig.
+nlohmann::json to_json(const Rig& rig);
+
+// Names as written in the rig file ("in-plane", "sample_rotation", "modbus-tcp", ...).
+const char* to_string(Kinematics value);
+const char* to_string(AxisRole value);
+const char* to_string(AxisDriver value);
+const char* to_string(BacklashSide value);
+const char* to_string(WordOrder value);
+const char* to_string(ForbiddenKind value);
+const char* to_string(DetectorTransport value);
+const char* to_string(LitFrom value);
+const char* to_string(DetectorMode value);
+const char* to_string(BtdfConvention value);
+const char* to_string(SampleModel value);
+std::optional<SampleModel> sample_model_from_string(std::string_view name);
+std::optional<LitFrom> lit_from_from_string(std::string_view name);
+
+// "host:port" split; throws std::invalid_argument on a malformed endpoint.
+struct HostPort {
+  std::string host;
+  int port = 0;
+};
+HostPort split_host_port(const std::string& endpoint);
+
+}  // namespace gonio::protocol

@@ -1,0 +1,262 @@
+#include <algorithm>
+#include <cmath>
+#include <cstdio>
+#include <limits>
+#include <numbers>
+
+#include "gonio/drivers/modbus_axis.hpp"
+
+namespace gonio::drivers::modbus {
+
+namespace {
+
+DeviceError make_error(ErrorKind kind, std::string message) {
+  DeviceError e;
+  e.kind = kind;
+  e.message = std::move(message);
+  return e;
+}
+
+std::string degrees(double radians) {
+  char buffer[48];
+  std::snprintf(buffer, sizeof buffer, "%.6g deg", radians * 180.0 / std::numbers::pi);
+  return buffer;
+}
+
+// Round to the nearest whole number and check it fits in [lo, hi]; nullopt when it does not.
+std::optional<std::int64_t> whole(double value, double lo, double hi) {
+  if (!std::isfinite(value)) return std::nullopt;
+  const double r = std::round(value);
+  if (r < lo || r > hi) return std::nullopt;
+  return static_cast<std::int64_t>(r);
+}
+
+constexpr double kInt32Min = static_cast<double>(std::numeric_limits<std::int32_t>::min());
+constexpr double kInt32Max = static_cast<double>(std::numeric_limits<std::int32_t>::max());
+
+}  // namespace
+
+std::string ControllerIdentity::firmware_text() const {
+  char buffer[16];
+  std::snprintf(buffer, sizeof buffer, "%u.%02u", static_cast<unsigned>(firmware / 100),
+                static_cast<unsigned>(firmware % 100));
+  return buffer;
+}
+
+ModbusAxis::ModbusAxis(std::shared_ptr<ModbusLink> link, int unit, RegisterProfile profile)
+    : link_(std::move(link)), unit_(unit), profile_(std::move(profile)) {}
+
+std::string ModbusAxis::where() const {
+  return "unit " + std::to_string(unit_) + " (" + (link_ ? link_->name() : "no link") + ")";
+}
+
+std::string ModbusAxis::validate(const AxisSettings& s, const RegisterProfile& profile) {
+  if (auto why = profile.validate(); !why.empty()) return why;
+  const double spr = profile.steps_per_radian();
+  if (!(s.speed > 0.0) || !whole(s.speed * spr, 1, 4294967295.0)) {
+    return "speed must be positive and at most 2^32-1 steps/s, got " + std::to_string(s.speed) +
+           " rad/s";
+  }
+  if (!(s.acceleration > 0.0) || !whole(s.acceleration * spr, 1, 4294967295.0)) {
+    return "acceleration must be positive and at most 2^32-1 steps/s^2, got " +
+           std::to_string(s.acceleration) + " rad/s^2";
+  }
+  if (!std::isfinite(s.soft_min) || !std::isfinite(s.soft_max) || !(s.soft_min < s.soft_max)) {
+    return "soft limits must be finite with min < max, got [" + degrees(s.soft_min) + ", " +
+           degrees(s.soft_max) + "]";
+  }
+  if (!whole(s.soft_min * spr, kInt32Min, kInt32Max) ||
+      !whole(s.soft_max * spr, kInt32Min, kInt32Max)) {
+    return "soft limits exceed the controller's 32-bit step range";
+  }
+  if (!(s.backlash >= 0.0) || !whole(s.backlash * spr, 0, 1e9) ||
+      s.backlash >= s.soft_max - s.soft_min) {
+    return "backlash must be >= 0 and smaller than the soft-limit span, got " +
+           degrees(s.backlash);
+  }
+  if (s.backlash_side != 1 && s.backlash_side != -1) {
+    return "backlash_side must be +1 (approach from below) or -1 (from above), got " +
+           std::to_string(s.backlash_side);
+  }
+  if (!(s.in_position_window >= 0.0) || !whole(s.in_position_window * spr, 0, 65535)) {
+    return "in_position_window must be 0..65535 steps, got " + degrees(s.in_position_window);
+  }
+  return {};
+}
+
+MovePlan ModbusAxis::plan_move(std::int32_t from, std::int32_t target, std::int32_t backlash,
+                               int side, std::int32_t soft_min, std::int32_t soft_max) {
+  MovePlan plan;
+  plan.target = target;
+  // Arriving moving up is arriving from below: right for side +1 when from < target.
+  const bool wrong_side = side > 0 ? from > target : from < target;
+  if (backlash <= 0 || !wrong_side) return plan;
+  const std::int64_t take = static_cast<std::int64_t>(target) -
+                            static_cast<std::int64_t>(side) * backlash;
+  const auto clamped = static_cast<std::int32_t>(std::clamp<std::int64_t>(take, soft_min, soft_max));
+  if (clamped != target) plan.take_up = clamped;  // at a limit there is no room: one leg only
+  return plan;
+}
+
+Status ModbusAxis::command(ControlCode code, const char* what) {
+  auto st = link_->write_register(unit_, profile_.control, static_cast<std::uint16_t>(code));
+  if (!st) {
+    DeviceError e = st.error();
+    e.message = std::string(what) + " on " + where() + ": " + e.message;
+    return e;
+  }
+  return ok_status();
+}
+
+Status ModbusAxis::configure(const AxisSettings& settings) {
+  if (!link_) return make_error(ErrorKind::invalid_argument, "ModbusAxis has no link");
+  if (auto why = validate(settings, profile_); !why.empty()) {
+    return make_error(ErrorKind::invalid_argument,
+                      "axis settings for " + where() + ": " + why + "; fix the rig file");
+  }
+  const double spr = profile_.steps_per_radian();
+  const auto speed = static_cast<std::uint32_t>(*whole(settings.speed * spr, 1, 4294967295.0));
+  const auto accel =
+      static_cast<std::uint32_t>(*whole(settings.acceleration * spr, 1, 4294967295.0));
+  const auto window = static_cast<std::uint16_t>(*whole(settings.in_position_window * spr, 0, 65535));
+
+  const auto speed_words = encode_u32(speed, profile_.word_order);
+  if (auto st = link_->write_registers(unit_, profile_.speed, speed_words); !st) return st;
+  const auto accel_words = encode_u32(accel, profile_.word_order);
+  if (auto st = link_->write_registers(unit_, profile_.acceleration, accel_words); !st) return st;
+  if (auto st = link_->write_register(unit_, profile_.window, window); !st) return st;
+
+  auto id = read_identity();
+  if (!id) return id.error();
+  if (!profile_.expected_model.empty() && id->model != profile_.expected_model) {
+    return make_error(ErrorKind::protocol,
+                      where() + " identifies as '" + id->model + "', profile '" + profile_.name +
+                          "' expects '" + profile_.expected_model +
+                          "': check the unit id, the endpoint and the axis's profile");
+  }
+  identity_ = *id;
+  settings_ = settings;
+  // Limits rounded inward so that no commanded step lies outside them.
+  soft_min_steps_ = static_cast<std::int32_t>(std::ceil(settings.soft_min * spr));
+  soft_max_steps_ = static_cast<std::int32_t>(std::floor(settings.soft_max * spr));
+  backlash_steps_ = static_cast<std::int32_t>(std::lround(settings.backlash * spr));
+  window_steps_ = window;
+  leg_ = Leg::idle;
+  configured_ = true;
+  return ok_status();
+}
+
+Result<ControllerIdentity> ModbusAxis::read_identity() {
+  auto ident = link_->read_registers(unit_, profile_.ident, profile_.ident_registers);
+  if (!ident) return ident.error();
+  auto firmware = link_->read_registers(unit_, profile_.firmware, 1);
+  if (!firmware) return firmware.error();
+  ControllerIdentity id;
+  id.model = decode_ascii(*ident);
+  id.firmware = (*firmware)[0];
+  return id;
+}
+
+Status ModbusAxis::start_leg(std::int32_t steps) {
+  const auto words = encode_i32(steps, profile_.word_order);
+  if (auto st = link_->write_registers(unit_, profile_.target, words); !st) return st;
+  if (auto st = command(ControlCode::move, "move"); !st) return st;
+  leg_target_ = steps;
+  return ok_status();
+}
+
+Status ModbusAxis::move_to(double target) {
+  if (!configured_) {
+    return make_error(ErrorKind::invalid_argument,
+                      "move_to on " + where() + " before configure(): configure the axis first");
+  }
+  if (!std::isfinite(target) || target < settings_.soft_min || target > settings_.soft_max) {
+    return make_error(ErrorKind::invalid_argument,
+                      "move_to(" + degrees(target) + ") on " + where() +
+                          " refused: outside the soft limits [" + degrees(settings_.soft_min) +
+                          ", " + degrees(settings_.soft_max) + "]; choose a target inside them");
+  }
+  const double spr = profile_.steps_per_radian();
+  const auto steps = static_cast<std::int32_t>(std::clamp<long long>(
+      std::llround(target * spr), soft_min_steps_, soft_max_steps_));
+
+  auto block = link_->read_registers(unit_, profile_.poll_block_start(),
+                                     profile_.poll_block_count());
+  if (!block) return block.error();
+  auto decoded = decode_poll_block(*block, profile_);
+  if (!decoded) return decoded.error();
+  last_ = *decoded;
+  if (decoded->fault_latched) {
+    return make_error(ErrorKind::device_fault,
+                      "move_to on " + where() +
+                          ": the controller has a latched fault; clear it (clear_faults) first");
+  }
+
+  const MovePlan plan = plan_move(decoded->position_steps, steps, backlash_steps_,
+                                  settings_.backlash_side, soft_min_steps_, soft_max_steps_);
+  leg_ = Leg::idle;
+  final_target_ = plan.target;
+  if (auto st = start_leg(plan.take_up.value_or(plan.target)); !st) return st;
+  leg_ = plan.take_up ? Leg::take_up : Leg::final;
+  return ok_status();
+}
+
+Result<AxisState> ModbusAxis::poll() {
+  auto block = link_->read_registers(unit_, profile_.poll_block_start(),
+                                     profile_.poll_block_count());
+  if (!block) {
+    last_.state.faults.communication = true;
+    return block.error();
+  }
+  auto decoded = decode_poll_block(*block, profile_);
+  if (!decoded) {
+    last_.state.faults.communication = true;
+    return decoded.error();
+  }
+  DecodedStatus d = *decoded;
+  if (leg_ != Leg::idle) {
+    const bool faulted = d.state.faults.any() || d.fault_latched || d.rebooted;
+    // One step of slack over the window: the encoder may read a step off the controller's check.
+    const bool arrived = !d.state.moving && d.state.in_position &&
+                         std::abs(static_cast<long long>(d.position_steps) - leg_target_) <=
+                             static_cast<long long>(window_steps_) + 1;
+    if (faulted) {
+      leg_ = Leg::idle;  // the controller stopped the axis; the rest of the sequence is void
+    } else if (arrived && leg_ == Leg::take_up) {
+      if (auto st = start_leg(final_target_); !st) {
+        leg_ = Leg::idle;
+        return st.error();
+      }
+      leg_ = Leg::final;
+      d.state.moving = true;
+      d.state.in_position = false;
+    } else if (arrived) {
+      leg_ = Leg::idle;
+    } else {
+      // Still on its way (or settling): the move is not over until the final leg is in position.
+      d.state.moving = true;
+      d.state.in_position = false;
+    }
+  }
+  last_ = d;
+  return d.state;
+}
+
+Status ModbusAxis::home() {
+  leg_ = Leg::idle;
+  return command(ControlCode::home, "home");
+}
+
+Status ModbusAxis::stop() {
+  leg_ = Leg::idle;
+  return command(ControlCode::stop, "stop");
+}
+
+Status ModbusAxis::emergency_stop() {
+  leg_ = Leg::idle;
+  return command(ControlCode::emergency_stop, "emergency stop");
+}
+
+Status ModbusAxis::clear_faults() { return command(ControlCode::clear_faults, "clear faults"); }
+
+}  // namespace gonio::drivers::modbus

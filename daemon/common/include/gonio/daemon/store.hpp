@@ -1,0 +1,164 @@
+// The sample store: SQLite in WAL mode, schema versioned with user_version and migrated forward.
+// Every sample commits in one transaction with its run's cursor, so a restart resumes at the first
+// missing point with nothing lost and nothing stored twice. Raw signals are kept: BSDF can always
+// be recomputed. Every statement is prepared; no SQL is built from strings.
+#pragma once
+
+#include <cstdint>
+#include <memory>
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <vector>
+
+namespace gonio::daemon {
+
+// A SQLite failure, translated once: the native result code and its text are kept.
+class StoreError : public std::runtime_error {
+ public:
+  StoreError(const std::string& what, int sqlite_code, std::string sqlite_text);
+  int sqlite_code() const { return code_; }
+  const std::string& sqlite_text() const { return text_; }
+  // Disk full, I/O errors and busy locks may pass (free space, retry); constraint errors do not.
+  bool retryable() const;
+  bool duplicate() const;  // a sample for this point is already stored
+
+ private:
+  int code_;
+  std::string text_;
+};
+
+enum class RunState { queued, running, paused, suspended, completed, aborted, failed };
+const char* to_string(RunState state);
+std::optional<RunState> run_state_from_string(const std::string& name);
+bool is_terminal(RunState state);
+
+struct PlannedPoint {
+  std::int64_t index = 0;        // order of measurement
+  double theta_i = 0, theta_o = 0, phi_o = 0;  // degrees (signed, per docs/geometry.md)
+  std::string lit_from;          // air | glass
+  std::string side;              // reflection | transmission
+  std::string axes_json;         // axis targets, degrees, {"sample":..,"detector":..}
+  bool masked = false;           // blocked by the geometry: stored, never measured
+  std::string mask_reason;
+};
+
+struct NewRun {
+  std::string plan_name;
+  std::string plan_toml;         // the plan as submitted
+  std::string rig_toml;          // snapshot of the rig file
+  std::string sample_json;       // sample metadata (name, index, lit_from, ...)
+  std::string software_version;
+  double estimated_rig_time = 0; // seconds
+  std::vector<PlannedPoint> points;
+};
+
+struct RunRecord {
+  std::int64_t id = 0;
+  std::string created_at, updated_at;  // ISO 8601 UTC
+  RunState state = RunState::queued;
+  std::string reason;                  // why paused, suspended, failed
+  std::string plan_name, plan_toml, rig_toml, sample_json, software_version;
+  double estimated_rig_time = 0;
+  std::int64_t cursor = 0;             // first point index not yet measured
+  std::int64_t point_count = 0;
+  std::int64_t sample_count = 0;
+};
+
+// Quality flags of a sample (bit field, stored as an integer).
+enum SampleFlag : std::uint32_t {
+  kFlagOverload = 1u << 0,
+  kFlagBelowFloor = 1u << 1,
+  kFlagRetaken = 1u << 2,       // measured again after an interruption
+  kFlagPositionError = 1u << 3, // read-back angle outside the in-position window
+  kFlagFaulted = 1u << 4,       // a device fault happened during the point
+  kFlagMasked = 1u << 5,
+};
+
+struct SampleRecord {
+  std::int64_t run_id = 0;
+  std::int64_t point_index = 0;
+  double rig_time = 0;            // seconds, simulator or wall clock of the rig
+  double raw_signal = 0;          // amperes, mean of repeats
+  double raw_std = 0;             // amperes, spread of repeats
+  int repeats = 1;
+  int range = 0;
+  double gain = 1;
+  std::int64_t dark_id = 0;       // the dark and reference readings used
+  std::int64_t reference_id = 0;
+  double bsdf = 0;                // 1/sr
+  double bsdf_sigma = 0;          // 1/sr, standard uncertainty
+  double cos_corrected = 0;       // bsdf * cos theta_o
+  std::string readback_json;      // encoder read-back angles, degrees
+  int retries = 0;
+  double position_error = 0;      // degrees, largest axis deviation
+  std::uint32_t flags = 0;
+  std::string taken_at;           // filled by the store
+};
+
+struct ReferenceRecord {
+  std::int64_t id = 0;
+  std::int64_t run_id = 0;
+  std::string kind;               // reference | dark
+  double rig_time = 0;
+  double signal = 0, signal_std = 0;
+  int range = 0;
+  double gain = 1;
+  std::string taken_at;
+};
+
+struct EventRecord {
+  std::int64_t id = 0;
+  std::int64_t run_id = 0;        // 0: not tied to a run (estop, daemon start)
+  std::string at;
+  std::string kind;               // command, state, fault, point, ...
+  std::string message;
+  std::string data_json;
+};
+
+struct FitRecord {
+  std::int64_t id = 0;
+  std::int64_t run_id = 0;
+  std::string created_at;
+  std::string settings_json;      // everything needed to reproduce the fit
+  std::string result_json;
+};
+
+class Store {
+ public:
+  static constexpr int kSchemaVersion = 1;
+
+  // Opens (creating if needed) and migrates forward; refuses a database from a newer version.
+  explicit Store(const std::string& path);
+  ~Store();
+  Store(const Store&) = delete;
+  Store& operator=(const Store&) = delete;
+
+  int schema_version() const;
+
+  std::int64_t create_run(const NewRun& run);  // run and its planned points, one transaction
+  std::optional<RunRecord> run(std::int64_t id) const;
+  std::vector<RunRecord> runs() const;
+  std::vector<PlannedPoint> planned_points(std::int64_t run_id) const;
+  void set_state(std::int64_t run_id, RunState state, const std::string& reason);
+
+  // Stores a sample and advances the run's cursor past it, atomically. A second sample for the
+  // same point throws StoreError with duplicate() true and changes nothing.
+  void commit_sample(const SampleRecord& sample, std::int64_t next_cursor);
+  std::vector<SampleRecord> samples(std::int64_t run_id) const;
+
+  std::int64_t add_reference(const ReferenceRecord& reference);
+  std::vector<ReferenceRecord> references(std::int64_t run_id) const;
+
+  std::int64_t append_event(const EventRecord& event);  // append-only
+  std::vector<EventRecord> events(std::int64_t run_id, std::int64_t after_id = 0) const;
+
+  std::int64_t add_fit(const FitRecord& fit);
+  std::vector<FitRecord> fits(std::int64_t run_id) const;
+
+ private:
+  struct Impl;
+  std::unique_ptr<Impl> impl_;
+};
+
+}  // namespace gonio::daemon

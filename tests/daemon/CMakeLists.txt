@@ -1,0 +1,5 @@
+file(GLOB GONIO_DAEMON_TESTS CONFIGURE_DEPENDS test_*.cpp)
+foreach(src ${GONIO_DAEMON_TESTS})
+  get_filename_component(name ${src} NAME_WE)
+  gonio_test(daemon_${name} SOURCES ${src} LIBS gonio_daemon_common SQLite::SQLite3)
+endforeach()

@@ -1,0 +1,200 @@
+// The store: schema migration, one transaction per sample and cursor, no duplicates, and
+// durability under kill -9 of the writing process.
+#include <gtest/gtest.h>
+#include <signal.h>
+#include <sqlite3.h>
+#include <sys/wait.h>
+#include <unistd.h>
+
+#include <filesystem>
+#include <random>
+
+#include "gonio/daemon/store.hpp"
+
+namespace gd = gonio::daemon;
+namespace fs = std::filesystem;
+
+namespace {
+
+class StoreTest : public ::testing::Test {
+ protected:
+  void SetUp() override {
+    dir_ = fs::temp_directory_path() /
+           ("gonio-store-" + std::to_string(::getpid()) + "-" +
+            ::testing::UnitTest::GetInstance()->current_test_info()->name());
+    fs::remove_all(dir_);
+    fs::create_directories(dir_);
+    path_ = (dir_ / "gonio.db").string();
+  }
+  void TearDown() override { fs::remove_all(dir_); }
+
+  static gd::NewRun plan(int points) {
+    gd::NewRun run;
+    run.plan_name = "quick";
+    run.plan_toml = "[plan]\nname = \"quick\"\n";
+    run.rig_toml = "[rig]\n";
+    run.sample_json = R"({"name":"ground glass"})";
+    run.software_version = "test";
+    run.estimated_rig_time = 12.5;
+    for (int k = 0; k < points; ++k) {
+      gd::PlannedPoint p;
+      p.index = k;
+      p.theta_i = 0;
+      p.theta_o = 180 + k;
+      p.lit_from = "air";
+      p.side = "transmission";
+      p.axes_json = R"({"sample":0,"detector":)" + std::to_string(180 + k) + "}";
+      run.points.push_back(p);
+    }
+    return run;
+  }
+
+  static gd::SampleRecord sample(std::int64_t run, std::int64_t point) {
+    gd::SampleRecord s;
+    s.run_id = run;
+    s.point_index = point;
+    s.raw_signal = 1e-6 * static_cast<double>(point + 1);
+    s.bsdf = 17.0 / static_cast<double>(point + 1);
+    s.bsdf_sigma = 0.01;
+    s.readback_json = "{}";
+    return s;
+  }
+
+  fs::path dir_;
+  std::string path_;
+};
+
+}  // namespace
+
+TEST_F(StoreTest, CreatesSchemaAndRoundTripsARun) {
+  std::int64_t id = 0;
+  {
+    gd::Store store(path_);
+    EXPECT_EQ(store.schema_version(), gd::Store::kSchemaVersion);
+    id = store.create_run(plan(5));
+    store.set_state(id, gd::RunState::running, "");
+    store.commit_sample(sample(id, 0), 1);
+    store.append_event({0, id, "", "state", "running", ""});
+  }
+  gd::Store reopened(path_);  // migration is idempotent on reopen
+  const auto run = reopened.run(id);
+  ASSERT_TRUE(run.has_value());
+  EXPECT_EQ(run->state, gd::RunState::running);
+  EXPECT_EQ(run->point_count, 5);
+  EXPECT_EQ(run->sample_count, 1);
+  EXPECT_EQ(run->cursor, 1);
+  EXPECT_DOUBLE_EQ(run->estimated_rig_time, 12.5);
+  EXPECT_EQ(reopened.planned_points(id).at(3).axes_json, R"({"sample":0,"detector":183})");
+  EXPECT_EQ(reopened.samples(id).at(0).bsdf, 17.0);
+  EXPECT_EQ(reopened.events(id).size(), 1u);
+}
+
+TEST_F(StoreTest, DuplicateSampleIsRefusedAndChangesNothing) {
+  gd::Store store(path_);
+  const auto id = store.create_run(plan(3));
+  store.commit_sample(sample(id, 0), 1);
+  try {
+    store.commit_sample(sample(id, 0), 2);
+    FAIL() << "a second sample for point 0 was accepted";
+  } catch (const gd::StoreError& e) {
+    EXPECT_TRUE(e.duplicate()) << e.what();
+    EXPECT_FALSE(e.retryable());
+  }
+  EXPECT_EQ(store.run(id)->cursor, 1);  // the cursor did not move with the refused sample
+  EXPECT_EQ(store.samples(id).size(), 1u);
+}
+
+TEST_F(StoreTest, SampleForAnUnplannedPointIsRefused) {
+  gd::Store store(path_);
+  const auto id = store.create_run(plan(2));
+  EXPECT_THROW(store.commit_sample(sample(id, 7), 8), gd::StoreError);
+  EXPECT_EQ(store.run(id)->cursor, 0);
+}
+
+TEST_F(StoreTest, EventLogIsAppendOnly) {
+  gd::Store store(path_);
+  const auto id = store.create_run(plan(1));
+  store.append_event({0, id, "", "command", "submit", R"({"by":"test"})"});
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+  EXPECT_NE(sqlite3_exec(db, "DELETE FROM events", nullptr, nullptr, nullptr), SQLITE_OK);
+  EXPECT_NE(sqlite3_exec(db, "UPDATE events SET message = 'x'", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  EXPECT_EQ(store.events(id).size(), 1u);
+}
+
+TEST_F(StoreTest, RefusesADatabaseFromANewerVersion) {
+  { gd::Store store(path_); }
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+  ASSERT_EQ(sqlite3_exec(db, "PRAGMA user_version = 99", nullptr, nullptr, nullptr), SQLITE_OK);
+  sqlite3_close(db);
+  try {
+    gd::Store store(path_);
+    FAIL() << "opened a schema from the future";
+  } catch (const gd::StoreError& e) {
+    EXPECT_NE(std::string(e.what()).find("newer than this goniod"), std::string::npos) << e.what();
+  }
+}
+
+TEST_F(StoreTest, UnwritablePathSaysWhatToCheck) {
+  try {
+    gd::Store store((dir_ / "missing-dir" / "x.db").string());
+    FAIL();
+  } catch (const gd::StoreError& e) {
+    EXPECT_NE(std::string(e.what()).find("check the path"), std::string::npos) << e.what();
+  }
+}
+
+// A child process writes samples as fast as it can and is killed with SIGKILL at a random moment;
+// every time, the stored samples are exactly points 0 .. cursor-1: none lost, none twice.
+TEST_F(StoreTest, KillNineNeverSplitsASampleFromItsCursor) {
+  constexpr int kPoints = 100000;
+  std::int64_t id = 0;
+  {
+    gd::Store store(path_);
+    id = store.create_run(plan(kPoints));
+  }
+  std::mt19937 rng(2026);
+  std::uniform_int_distribution<int> delay_us(0, 20000);
+  std::int64_t previous = 0;
+  int rounds_with_progress = 0;
+  for (int round = 0; round < 8; ++round) {
+    int ready[2];
+    ASSERT_EQ(::pipe(ready), 0);
+    const pid_t child = ::fork();
+    ASSERT_GE(child, 0);
+    if (child == 0) {
+      ::close(ready[0]);
+      gd::Store store(path_);
+      std::int64_t next = store.run(id)->cursor;
+      char byte = 1;
+      if (::write(ready[1], &byte, 1) != 1) ::_exit(3);
+      while (next < kPoints) {
+        store.commit_sample(sample(id, next), next + 1);
+        ++next;
+      }
+      ::_exit(0);
+    }
+    ::close(ready[1]);
+    char byte = 0;
+    ASSERT_EQ(::read(ready[0], &byte, 1), 1);  // the child has opened the store
+    ::close(ready[0]);
+    ::usleep(static_cast<useconds_t>(delay_us(rng)));  // the moment of the kill, not a readiness wait
+    ::kill(child, SIGKILL);
+    int status = 0;
+    ::waitpid(child, &status, 0);
+
+    gd::Store store(path_);
+    const auto run = store.run(id);
+    const auto stored = store.samples(id);
+    ASSERT_EQ(static_cast<std::int64_t>(stored.size()), run->cursor) << "round " << round;
+    for (size_t k = 0; k < stored.size(); ++k) ASSERT_EQ(stored[k].point_index, static_cast<std::int64_t>(k));
+    ASSERT_GE(run->cursor, previous);
+    if (run->cursor > previous) ++rounds_with_progress;
+    previous = run->cursor;
+  }
+  // The kills landed mid-stream: the writer made progress and never finished.
+  EXPECT_GE(rounds_with_progress, 4);
+  EXPECT_LT(previous, kPoints);
+}

@@ -1,0 +1,3 @@
+# The rig file: parsing, validation messages with their places, and the round trip.
+gonio_test(protocol_test_rig SOURCES test_rig.cpp LIBS gonio_protocol)
+target_compile_definitions(protocol_test_rig PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

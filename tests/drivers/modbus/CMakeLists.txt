@@ -1,11 +1,11 @@
 # Modbus axis driver tests. The in-test libmodbus server is a small library of its own.
-add_library(gonio_modbus_test_server STATIC test_server.cpp)
+add_library(gonio_modbus_test_server STATIC test_server.cpp child_process.cpp)
 target_include_directories(gonio_modbus_test_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(gonio_modbus_test_server PUBLIC PkgConfig::MODBUS Threads::Threads
   PRIVATE gonio_warnings)
 
-file(GLOB GONIO_MODBUS_TESTS CONFIGURE_DEPENDS test_*.cpp)
-list(FILTER GONIO_MODBUS_TESTS EXCLUDE REGEX "test_server\\.cpp$")
+file(GLOB GONIO_MODBUS_TESTS CONFIGURE_DEPENDS test_modbus_*.cpp)
+
 foreach(src ${GONIO_MODBUS_TESTS})
   get_filename_component(name ${src} NAME_WE)
   set(libs gonio_drivers gonio_modbus_test_server)

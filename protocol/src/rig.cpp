@@ -494,15 +494,15 @@ void check_tcp_or_path(const TableReader& in, DetectorConfig& detector) {
   switch (detector.transport) {
     case DetectorTransport::tcp:
       if (!valid_host_port(detector.endpoint))
-        in.fail_at("endpoint", "detector endpoint \"" + detector.endpoint + "\" is not host:port",
+        in.fail_at("endpoint", in.name() + " endpoint \"" + detector.endpoint + "\" is not host:port",
                    "write it as \"127.0.0.1:5025\" (port 0 lets gonio-sim pick a free port)");
-      if (in.has("baud")) in.fail_at("baud", "baud applies to a serial detector only", "remove baud");
+      if (in.has("baud")) in.fail_at("baud", "baud applies to a serial " + in.name() + " only", "remove baud");
       break;
     case DetectorTransport::serial: {
       if (detector.endpoint.empty())
-        in.fail_at("endpoint", "empty detector device path", "give the serial device, e.g. \"/dev/ttyUSB0\"");
+        in.fail_at("endpoint", "empty " + in.name() + " device path", "give the serial device, e.g. \"/dev/ttyUSB0\"");
       const auto baud = in.integer("baud");
-      if (!baud) in.missing("baud", "a serial detector needs baud, e.g. baud = 115200");
+      if (!baud) in.missing("baud", "a serial instrument needs baud, e.g. baud = 115200");
       if (*baud <= 0 || *baud > 4'000'000)
         in.fail_at("baud", "baud " + std::to_string(*baud) + " is out of range",
                    "give a baud rate between 1 and 4000000");
@@ -523,7 +523,7 @@ void check_tcp_or_path(const TableReader& in, DetectorConfig& detector) {
       if (!ok)
         in.fail_at("endpoint", "usbtmc endpoint \"" + endpoint + "\" is not VID:PID[:serial]",
                    "write it as \"1313:8078\" or \"1313:8078:SERIAL\" (hex VID and PID)");
-      if (in.has("baud")) in.fail_at("baud", "baud applies to a serial detector only", "remove baud");
+      if (in.has("baud")) in.fail_at("baud", "baud applies to a serial " + in.name() + " only", "remove baud");
       break;
     }
   }
@@ -598,7 +598,7 @@ Rig parse_document(const toml::table& root, const std::string& file) {
   rig.source_name = file;
   {
     const std::vector<std::string> known = {"rig",     "axis",   "forbidden", "detector", "aperture",
-                                            "sample",  "storage", "api",      "simulator"};
+                                            "sample",  "storage", "api",      "simulator", "monitor"};
     for (auto&& [key, node] : root) {
       (void)node;
       const std::string key_text(key.str());
@@ -674,6 +674,23 @@ Rig parse_document(const toml::table& root, const std::string& file) {
           in.fail_at("endpoint", "detector endpoint " + rig.detector.endpoint + " is also axis '" + axis.name + "'s Modbus endpoint",
                      "give the detector its own port");
     }
+  }
+
+  if (const toml::table* table = sub_table(root, "monitor", file)) {
+    const TableReader in(*table, "monitor", file,
+                         {"transport", "endpoint", "baud", "identity", "ranges", "gains", "range_settle", "timeout",
+                          "ratio"});
+    MonitorConfig monitor;
+    monitor.instrument = read_detector(in);
+    monitor.ratio = in.number("ratio", "give the monitor's reading per ampere of direct beam at the detector (calibrated without sample)");
+    in.require_positive("ratio", monitor.ratio, "(monitor amperes per detector ampere)");
+    const DetectorConfig& a = rig.detector;
+    const DetectorConfig& b = monitor.instrument;
+    const bool any_port = b.transport == DetectorTransport::tcp && split_host_port(b.endpoint).port == 0;
+    if (a.transport == b.transport && a.endpoint == b.endpoint && !any_port)
+      in.fail_at("endpoint", "the monitor's endpoint " + b.endpoint + " is the detector's",
+                 "the monitor is a second instrument: give it its own endpoint");
+    rig.monitor = monitor;
   }
 
   {
@@ -806,6 +823,19 @@ nlohmann::ordered_json axis_json(const AxisConfig& axis) {
   return j;
 }
 
+nlohmann::ordered_json instrument_json(const DetectorConfig& instrument) {
+  nlohmann::ordered_json j;
+  j["transport"] = to_string(instrument.transport);
+  j["endpoint"] = instrument.endpoint;
+  if (instrument.transport == DetectorTransport::serial) j["baud"] = instrument.baud;
+  j["identity"] = instrument.identity;
+  j["ranges"] = instrument.ranges;
+  j["gains"] = instrument.gains;
+  j["range_settle"] = instrument.range_settle;
+  j["timeout"] = instrument.timeout;
+  return j;
+}
+
 nlohmann::ordered_json rig_json(const Rig& rig) {
   nlohmann::ordered_json j;
   j["rig"] = {{"name", rig.name}, {"kinematics", to_string(rig.kinematics)}};
@@ -827,16 +857,13 @@ nlohmann::ordered_json rig_json(const Rig& rig) {
     }
     j["forbidden"].push_back(z);
   }
-  nlohmann::ordered_json detector;
-  detector["transport"] = to_string(rig.detector.transport);
-  detector["endpoint"] = rig.detector.endpoint;
-  if (rig.detector.transport == DetectorTransport::serial) detector["baud"] = rig.detector.baud;
-  detector["identity"] = rig.detector.identity;
-  detector["ranges"] = rig.detector.ranges;
-  detector["gains"] = rig.detector.gains;
-  detector["range_settle"] = rig.detector.range_settle;
-  detector["timeout"] = rig.detector.timeout;
+  const nlohmann::ordered_json detector = instrument_json(rig.detector);
   j["detector"] = detector;
+  if (rig.monitor) {
+    nlohmann::ordered_json monitor = instrument_json(rig.monitor->instrument);
+    monitor["ratio"] = rig.monitor->ratio;
+    j["monitor"] = monitor;
+  }
   j["aperture"] = {{"detector_radius", clean(rig.aperture.detector_radius / kMillimetre)},
                    {"detector_distance", clean(rig.aperture.detector_distance / kMillimetre)},
                    {"source_divergence", degrees(rig.aperture.source_divergence)}};
@@ -959,7 +986,8 @@ std::string to_toml(const Rig& rig) {
     out << "\n[[forbidden]]\n";
     write_table(out, zone);
   }
-  for (const char* table : {"detector", "aperture", "sample", "storage", "api", "simulator"}) {
+  for (const char* table : {"detector", "monitor", "aperture", "sample", "storage", "api", "simulator"}) {
+    if (!j.contains(table)) continue;
     out << "\n[" << table << "]\n";
     write_table(out, j[table]);
   }

@@ -171,6 +171,7 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
                   "min_separation = 15.0\noffset = 180.0\n\n[[forbidden]]");
   text = replaced(text, "relative_noise = 0.002", "relative_noise = 0.002\nmodel = \"beckmann\"\nalpha = 0.023\neta = 1.5\nlit_from = \"glass\"");
   text = replaced(text, "transport = \"tcp\"", "transport = \"serial\"\nbaud = 9600");
+  text = replaced(text, "[aperture]", "[monitor]\ntransport = \"tcp\"\nendpoint = \"127.0.0.1:0\"\nranges = [1e-6, 1e-5]\nratio = 0.01\n\n[aperture]");
   text = replaced(text, "endpoint = \"127.0.0.1:15025\"", "endpoint = \"/dev/ttyS0\"");
   const gp::Rig rig = gp::parse_rig(text, "full.toml");
   ASSERT_EQ(rig.axes.size(), 4u);
@@ -180,6 +181,9 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
   EXPECT_DOUBLE_EQ(rig.forbidden[0].offset, 180.0 * kDeg);
   EXPECT_EQ(rig.simulator.lit_from, gp::LitFrom::glass);
   EXPECT_EQ(rig.detector.baud, 9600);
+  ASSERT_TRUE(rig.monitor.has_value());
+  EXPECT_DOUBLE_EQ(rig.monitor->ratio, 0.01);
+  EXPECT_EQ(rig.monitor->instrument.gains.size(), 2u);
   const gp::Rig again = gp::parse_rig(gp::to_toml(rig), "written.toml");
   expect_same(gp::to_json(rig), gp::to_json(again));
 }

@@ -98,6 +98,16 @@ struct DetectorConfig {
   bool operator==(const DetectorConfig&) const = default;
 };
 
+// [monitor] (optional): the beam monitor, a second photodiode amplifier behind a beam splitter in
+// front of the source. It is how the incident-beam reference is measured with the sample mounted:
+// reference (amperes at the arm detector, direct beam, no sample) = monitor net reading / ratio.
+// The ratio is calibrated once with the sample removed (docs/rig-file.md).
+struct MonitorConfig {
+  DetectorConfig instrument;  // the same keys as [detector]
+  double ratio = 1.0;         // monitor amperes per ampere of the direct beam at the arm detector
+  bool operator==(const MonitorConfig&) const = default;
+};
+
 struct ApertureConfig {
   double detector_radius = 0.0;    // metres: the detector's limiting aperture
   double detector_distance = 0.0;  // metres from the sample
@@ -156,6 +166,7 @@ struct Rig {
   std::vector<AxisConfig> axes;
   std::vector<ForbiddenZone> forbidden;
   DetectorConfig detector;
+  std::optional<MonitorConfig> monitor;
   ApertureConfig aperture;
   SampleConfig sample;
   StorageConfig storage;

@@ -1,0 +1,210 @@
+// The driver against gonio-sim's Modbus server (in process), over TCP and over RTU on a pty,
+// with each Modbus and axis fault kind of the fault script.
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <numbers>
+
+#include "gonio/drivers/modbus_axis.hpp"
+#include "gonio/sim/axis_model.hpp"
+#include "gonio/sim/faults.hpp"
+#include "gonio/sim/modbus_server.hpp"
+
+using namespace gonio::drivers;
+using namespace gonio::drivers::modbus;
+namespace sim = gonio::sim;
+
+namespace {
+
+constexpr double kDeg = std::numbers::pi / 180.0;
+
+sim::Fault fault(sim::FaultKind kind, std::int64_t after, std::int64_t count = 1, int code = 4) {
+  sim::Fault f;
+  f.kind = kind;
+  f.unit = 1;
+  f.after = after;
+  f.count = count;
+  f.code = code;
+  return f;
+}
+
+sim::SimAxisConfig axis_config() {
+  sim::SimAxisConfig c;
+  c.name = "sample";
+  c.unit = 1;
+  c.speed = 30.0;
+  c.acceleration = 60.0;
+  c.hard_min = -190.0;
+  c.hard_max = 190.0;
+  c.backlash = 0.02;
+  return c;
+}
+
+AxisSettings settings() {
+  AxisSettings s;
+  s.speed = 30.0 * kDeg;
+  s.acceleration = 60.0 * kDeg;
+  s.soft_min = -185.0 * kDeg;
+  s.soft_max = 185.0 * kDeg;
+  s.backlash = 0.02 * kDeg;
+  s.backlash_side = +1;
+  s.in_position_window = 0.005 * kDeg;
+  return s;
+}
+
+// One simulated axis behind gonio-sim's server, and the driver on one link to it.
+struct SimRig {
+  explicit SimRig(bool rtu, std::vector<sim::Fault> faults = {})
+      : clock(200.0), script(std::move(faults), 7), axis(axis_config(), clock, nullptr, &script),
+        server(clock, &script) {
+    LinkOptions o;
+    o.response_timeout = std::chrono::milliseconds(150);
+    o.max_retries = 3;
+    o.backoff_initial = std::chrono::milliseconds(1);
+    o.backoff_max = std::chrono::milliseconds(4);
+    if (rtu) {
+      const std::string path = server.add_rtu(axis);
+      link = *ModbusLink::rtu({path, 115200, 'N', 8, 1}, o);
+    } else {
+      const int port = server.add_tcp({&axis});
+      link = *ModbusLink::tcp({"127.0.0.1", port}, o);
+    }
+    driver = std::make_unique<ModbusAxis>(link, 1);
+  }
+  // Polls until the axis stops, bounded in count and in wall time.
+  AxisState settle() {
+    AxisState s;
+    const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+    for (int i = 0; i < 100000 && std::chrono::steady_clock::now() < deadline; ++i) {
+      auto r = driver->poll();
+      EXPECT_TRUE(r.ok()) << (r.ok() ? "" : r.error().describe());
+      if (!r.ok()) return s;
+      s = *r;
+      if (!s.moving) return s;
+    }
+    ADD_FAILURE() << "axis still moving";
+    return s;
+  }
+  // Requests the driver made so far (the simulator's fault counter counts them too).
+  std::int64_t attempts() const { return static_cast<std::int64_t>(link->stats().attempts); }
+
+  sim::VirtualClock clock;
+  sim::FaultScript script;
+  sim::SimAxis axis;
+  sim::ModbusServer server;
+  std::shared_ptr<ModbusLink> link;
+  std::unique_ptr<ModbusAxis> driver;
+};
+
+class SimModbus : public ::testing::TestWithParam<bool> {};
+
+constexpr std::int64_t kConfigureRequests = 5;  // SPEED, ACCEL, WINDOW writes; IDENT, FIRMWARE reads
+
+}  // namespace
+
+TEST_P(SimModbus, ConfigureHomeMoveWithBacklash) {
+  SimRig rig(GetParam());
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  EXPECT_EQ(rig.driver->identity()->model, "GOAX-100");
+  ASSERT_EQ(rig.attempts(), kConfigureRequests);
+  ASSERT_TRUE(rig.driver->clear_faults().ok());
+  ASSERT_TRUE(rig.driver->home().ok());
+  EXPECT_TRUE(rig.settle().homed);
+  ASSERT_TRUE(rig.driver->move_to(10.0 * kDeg).ok());
+  auto s = rig.settle();
+  EXPECT_TRUE(s.in_position);
+  EXPECT_NEAR(s.position, 10.0 * kDeg, 0.006 * kDeg);
+  ASSERT_TRUE(rig.driver->move_to(2.0 * kDeg).ok());  // from above: take-up leg first
+  s = rig.settle();
+  EXPECT_TRUE(s.in_position);
+  EXPECT_NEAR(s.position, 2.0 * kDeg, 0.006 * kDeg);
+  EXPECT_NEAR(rig.axis.state().target, 2.0, 1e-9);
+  EXPECT_EQ(rig.axis.state().move_count, 3);  // one leg, then two
+  EXPECT_EQ(rig.link->stats().failures, 0u);
+}
+
+TEST_P(SimModbus, TimeoutBurstIsRetried) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_timeout, kConfigureRequests, 2)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  auto r = rig.driver->poll();
+  ASSERT_TRUE(r.ok()) << r.error().describe();
+  EXPECT_EQ(rig.link->stats().errors_of(ErrorKind::timeout), 2u);
+  EXPECT_EQ(rig.link->stats().retries, 2u);
+}
+
+TEST_P(SimModbus, CorruptReplyIsRetried) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_crc, kConfigureRequests)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  auto r = rig.driver->poll();
+  ASSERT_TRUE(r.ok()) << r.error().describe();
+  // RTU: a wrong CRC; TCP: a wrong transaction id (garbled frame).
+  const auto kind = GetParam() ? ErrorKind::crc : ErrorKind::protocol;
+  EXPECT_EQ(rig.link->stats().errors_of(kind), 1u);
+  EXPECT_EQ(rig.link->stats().retries, 1u);
+}
+
+TEST_P(SimModbus, ExceptionIsAnErrorWithItsCode) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_exception, kConfigureRequests, 1, 4)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  auto r = rig.driver->poll();
+  ASSERT_FALSE(r.ok());
+  EXPECT_EQ(r.error().kind, ErrorKind::exception);
+  EXPECT_EQ(r.error().native_code, 4);
+  EXPECT_FALSE(r.error().retryable);
+  EXPECT_TRUE(rig.driver->poll().ok());
+}
+
+TEST_P(SimModbus, DropIsReconnected) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_drop, kConfigureRequests)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  auto r = rig.driver->poll();
+  ASSERT_TRUE(r.ok()) << r.error().describe();
+  if (GetParam()) {
+    EXPECT_EQ(rig.link->stats().errors_of(ErrorKind::timeout), 1u);  // RTU: a drop is silence
+  } else {
+    EXPECT_EQ(rig.link->stats().reconnects, 1u);
+    EXPECT_EQ(rig.server.stats().connections, 2u);
+  }
+}
+
+TEST_P(SimModbus, RebootIsLostHoming) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::axis_reboot, 0)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  ASSERT_TRUE(rig.driver->clear_faults().ok());
+  ASSERT_TRUE(rig.driver->home().ok());
+  ASSERT_TRUE(rig.settle().homed);
+  ASSERT_TRUE(rig.driver->move_to(20.0 * kDeg).ok());  // the first move reboots the controller
+  const auto s = rig.settle();
+  EXPECT_FALSE(s.homed);
+  EXPECT_TRUE(rig.driver->last_status().rebooted);
+  EXPECT_FALSE(rig.driver->move_in_progress());
+}
+
+TEST_P(SimModbus, StallStopsTheAxisAndIsReported) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::axis_stall, 0)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  ASSERT_TRUE(rig.driver->clear_faults().ok());
+  ASSERT_TRUE(rig.driver->move_to(20.0 * kDeg).ok());
+  const auto s = rig.settle();
+  EXPECT_FALSE(s.moving);
+  EXPECT_TRUE(s.faults.stall);
+  EXPECT_FALSE(s.in_position);
+  EXPECT_TRUE(rig.driver->last_status().fault_latched);
+  auto st = rig.driver->move_to(5.0 * kDeg);
+  ASSERT_FALSE(st.ok());
+  EXPECT_EQ(st.error().kind, ErrorKind::device_fault);
+}
+
+TEST_P(SimModbus, LimitTripStopsTheAxisAndIsReported) {
+  SimRig rig(GetParam(), {fault(sim::FaultKind::axis_limit, 0)});
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  ASSERT_TRUE(rig.driver->clear_faults().ok());
+  ASSERT_TRUE(rig.driver->move_to(20.0 * kDeg).ok());
+  const auto s = rig.settle();
+  EXPECT_FALSE(s.moving);
+  EXPECT_TRUE(s.faults.limit);
+  EXPECT_FALSE(s.in_position);
+}
+
+INSTANTIATE_TEST_SUITE_P(TcpAndRtu, SimModbus, ::testing::Values(false, true),
+                         [](const auto& info) { return info.param ? "rtu" : "tcp"; });

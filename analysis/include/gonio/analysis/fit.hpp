@@ -1,0 +1,181 @@
+// The fitting stage: microfacet models (GGX, Beckmann, Phong) fitted to measured BSDF samples the
+// way the paper did it (physics.md, "Fitting, as the paper did it"): alpha in log space within
+// bounds, residuals in log space weighted by each sample's relative uncertainty,
+//   r_k = (log f_model(wi_k, wo_k) - log f_k) / (sigma_k / f_k),
+// an optional robust loss, several starts spread over decades of alpha, the best kept, and the
+// parameter uncertainty from the covariance at the optimum. Options in, summary out (design.md
+// example 5). Pure: no I/O, threads or clocks (the times reported are Ceres Solver's own).
+#pragma once
+
+#include <cstddef>
+#include <memory>
+#include <numbers>
+#include <optional>
+#include <string>
+#include <vector>
+
+#include "gonio/analysis/microfacet.hpp"
+#include "gonio/analysis/vec3.hpp"
+
+namespace ceres {
+class CostFunction;
+}
+
+namespace gonio::analysis {
+
+enum class Side { reflection, transmission };
+
+// One stored measurement, in the sample frame (n = +z).
+struct MeasuredSample {
+  Vec3d wi{0, 0, 1};  // toward the source, unit
+  Vec3d wo{0, 0, -1};  // toward the detector, unit
+  double eta_i = 1.0;  // index of wi's medium
+  double eta_t = 1.51;  // index across the interface
+  double value = 0.0;  // reduced BSDF, 1/sr
+  double sigma = 0.0;  // its standard uncertainty, 1/sr (> 0)
+  bool overload = false;  // detector saturated: value is a lower bound, left out
+  bool masked = false;  // geometry blocked the beam: no measurement, left out
+  bool below_floor = false;  // under the noise floor (see NonPositivePolicy)
+  double incidence = 0.0;  // nominal incidence label theta_i, rad (groups samples)
+  Side side = Side::transmission;
+};
+
+enum class LossKind { none, huber, cauchy };
+
+// What to do with a measurement that cannot enter a log-space residual: flagged below_floor, or
+// a value <= 0 (noise made it negative).
+enum class NonPositivePolicy {
+  drop,  // leave the sample out (default): its log is undefined and its weight would be nil
+  floor  // replace the value by max(value, sigma) - the floor the detector could resolve - and
+         // keep the sample; its relative uncertainty is then sigma / max(value, sigma) <= 1
+};
+
+// Aperture averaging is provided by aperture.hpp (another part); until it lands only the point
+// model is fitted and asking for the average is refused by FitOptions::validate.
+enum class ApertureModel { point, averaged };
+
+struct FitOptions {
+  std::vector<Distribution> models{Distribution::ggx, Distribution::beckmann, Distribution::phong};
+
+  // Which samples are fitted. By default the paper's protocol: normal incidence only.
+  enum class Selection { all, incidence };
+  Selection selection = Selection::incidence;
+  double incidence = 0.0;  // rad, with Selection::incidence
+  double incidence_tolerance = 0.5 * std::numbers::pi / 180.0;  // rad; also groups validation
+  std::optional<Side> side;  // restrict to one side; nullopt: both
+
+  // Bounds of alpha (alpha_b, alpha_g); Phong's exponent bounds are the equivalents
+  // alpha_p = 2 alpha_b^-2 - 2 of these, clipped below at phong_min_exponent.
+  double alpha_min = 1e-4;
+  double alpha_max = 10.0;
+  double phong_min_exponent = 1e-2;
+
+  // Optional free parameters besides alpha. eta replaces the larger of (eta_i, eta_t) of every
+  // sample (the glass side); scale multiplies the model (an unknown calibration factor).
+  bool fit_eta = false;
+  double eta_min = 1.2, eta_max = 2.5;
+  bool fit_scale = false;
+  double scale_min = 0.1, scale_max = 10.0;
+
+  LossKind loss = LossKind::cauchy;
+  double loss_scale = 3.0;  // in units of sigma: residuals beyond a few sigma are down-weighted
+
+  // Starts log-spaced over [start_alpha_min, start_alpha_max] (Phong: the equivalent exponents).
+  int starts = 7;
+  double start_alpha_min = 1e-3;
+  double start_alpha_max = 2.0;
+
+  NonPositivePolicy non_positive = NonPositivePolicy::drop;
+  ApertureModel aperture = ApertureModel::point;
+
+  int max_iterations = 200;
+  // Scale sigma by sqrt(2 cost / (N - k)) when that exceeds 1 (Birge ratio, on the robust cost):
+  // a model that does not fit to within the stated uncertainties gets an honestly larger sigma.
+  bool inflate_sigma_by_chi2 = true;
+
+  // Why these options are refused, or nullopt.
+  std::optional<std::string> validate() const;
+};
+
+// Result of one model (design.md example 5). When refused, `refusal` says why and the numbers
+// are the best the solver reached (finite, possibly meaningless); they are never NaN.
+struct ModelFit {
+  Distribution distribution = Distribution::ggx;
+  bool ok = false;
+  std::string refusal;
+
+  double alpha = 0.0;  // alpha_b, alpha_p (Phong exponent) or alpha_g
+  double alpha_sigma = 0.0;  // standard uncertainty, from the covariance of log alpha
+  double eta = 0.0, eta_sigma = 0.0;  // when fitted (else eta = 0)
+  double scale = 1.0, scale_sigma = 0.0;  // when fitted (else 1, 0)
+  int free_parameters = 1;
+
+  double cost = 0.0;  // Ceres final cost: 1/2 sum rho(r^2), robust loss included
+  double chi2 = 0.0;  // sum r^2 without the loss
+  double reduced_chi2 = 0.0;  // chi2 / (samples - free parameters)
+  double residual_rms = 0.0;  // sqrt(mean r^2), in units of sigma
+  double log_rms = 0.0;  // sqrt(mean (log f_model - log f)^2), unweighted
+  double aic = 0.0, bic = 0.0;  // on the weighted cost 2*cost: 2c + 2k, 2c + k ln N
+
+  int iterations = 0;  // of the best start
+  int iterations_total = 0;  // over all starts
+  int starts_run = 0;
+  double start_alpha = 0.0;  // the start that won
+  double time_seconds = 0.0;  // over all starts and the covariance
+  std::string termination;  // Ceres' termination type and message, best start
+  std::size_t samples_used = 0;
+};
+
+// The fitted model evaluated on one incidence group of the data.
+struct ValidationRow {
+  double incidence = 0.0;  // rad, group label
+  Side side = Side::transmission;
+  bool in_fit = false;  // this group was used to fit (in-sample)
+  std::size_t samples = 0;
+  double log_rms = 0.0;  // sqrt(mean (log f_model - log f)^2)
+  double median_relative_error = 0.0;  // median |f_model / f - 1|
+};
+
+struct FitReport {
+  std::vector<ModelFit> fits;  // in the order of FitOptions::models
+  std::vector<std::vector<ValidationRow>> validation;  // per fit, per incidence group
+  // Model comparison: the accepted fit with the lowest AIC; nullopt if every fit was refused.
+  std::optional<Distribution> best;
+  double best_margin = 0.0;  // AIC of the runner-up minus the best's (0 with one accepted fit)
+  std::string comparison;  // one line: AIC of each accepted model and the margin of the best
+  std::optional<std::string> refusal;  // options or data refused as a whole
+  std::size_t samples_total = 0, samples_selected = 0, samples_left_out = 0;
+};
+
+// Fits every model of `options` to `samples`. Never throws for bad data: refusals are reported.
+FitReport fit(const std::vector<MeasuredSample>& samples, const FitOptions& options);
+
+// One model only (the building block of fit); the samples are already selected.
+ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution distribution,
+                   const FitOptions& options);
+
+// Per-incidence validation of a fitted model against all usable samples.
+std::vector<ValidationRow> validate_fit(const ModelFit& fit,
+                                        const std::vector<MeasuredSample>& samples,
+                                        const FitOptions& options);
+
+// The model a fit describes (alpha, and eta / scale when fitted), evaluated at a sample's
+// geometry (point value).
+double predict(const ModelFit& fit, const MeasuredSample& sample);
+
+// Samples of `samples` that the options select and that can enter the fit (not overload,
+// masked, or dropped by the non-positive policy), with the value floored if so asked.
+std::vector<MeasuredSample> select_samples(const std::vector<MeasuredSample>& samples,
+                                           const FitOptions& options);
+
+// The log-space residual of one sample as a Ceres cost function (automatic differentiation),
+// parameter blocks {log alpha, eta, log scale}, each of size 1. Exposed for gradient checks.
+std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
+                                                   Distribution distribution, bool fit_eta);
+
+// Log-spaced starting values of the fitted parameter (alpha, or Phong's exponent).
+std::vector<double> start_values(Distribution distribution, const FitOptions& options);
+
+std::string to_string(Distribution distribution);
+
+}  // namespace gonio::analysis

@@ -1,0 +1,476 @@
+#include "gonio/analysis/fit.hpp"
+
+#include <ceres/ceres.h>
+
+#include <algorithm>
+#include <cmath>
+#include <limits>
+#include <sstream>
+
+#include "fit_residual.hpp"
+
+namespace gonio::analysis {
+
+namespace {
+
+bool finite_vec(const Vec3d& v) {
+  return std::isfinite(v.x) && std::isfinite(v.y) && std::isfinite(v.z);
+}
+
+std::string fmt_num(double x) {
+  std::ostringstream s;
+  s.precision(6);
+  s << x;
+  return s.str();
+}
+
+// Bounds of the fitted parameter (alpha, or Phong's exponent) in linear space.
+std::pair<double, double> alpha_bounds(Distribution d, const FitOptions& o) {
+  if (d != Distribution::phong) return {o.alpha_min, o.alpha_max};
+  // phong_from_beckmann is negative past alpha_b = sqrt 2, so the lower exponent bound is clipped.
+  const double lo = std::max(o.phong_min_exponent, phong_from_beckmann(o.alpha_max));
+  return {lo, phong_from_beckmann(o.alpha_min)};
+}
+
+// Why a sample that would be used is unusable as data, or nullopt.
+std::optional<std::string> check_sample(const MeasuredSample& s, bool needs_sigma) {
+  if (!finite_vec(s.wi) || !finite_vec(s.wo)) return "a direction is not finite";
+  if (std::abs(length(s.wi) - 1.0) > 1e-6 || std::abs(length(s.wo) - 1.0) > 1e-6)
+    return "wi and wo must be unit vectors";
+  if (auto why = validate_indices(s.eta_i, s.eta_t)) return *why;
+  if (!std::isfinite(s.value)) return "the BSDF value is not finite";
+  if (needs_sigma && (!std::isfinite(s.sigma) || !(s.sigma > 0.0)))
+    return "sigma (the standard uncertainty) must be finite and > 0";
+  if (!std::isfinite(s.incidence)) return "the incidence label is not finite";
+  return std::nullopt;
+}
+
+bool selected_by(const MeasuredSample& s, const FitOptions& o) {
+  if (o.side && s.side != *o.side) return false;
+  if (o.selection == FitOptions::Selection::incidence &&
+      !(std::abs(s.incidence - o.incidence) <= o.incidence_tolerance))
+    return false;
+  return true;
+}
+
+double median(std::vector<double> v) {
+  if (v.empty()) return 0.0;
+  const auto mid = v.begin() + static_cast<std::ptrdiff_t>(v.size() / 2);
+  std::nth_element(v.begin(), mid, v.end());
+  if (v.size() % 2 == 1) return *mid;
+  const double upper = *mid;
+  const double lower = *std::max_element(v.begin(), mid);
+  return 0.5 * (lower + upper);
+}
+
+}  // namespace
+
+std::string to_string(Distribution distribution) {
+  switch (distribution) {
+    case Distribution::ggx:
+      return "ggx";
+    case Distribution::beckmann:
+      return "beckmann";
+    case Distribution::phong:
+      return "phong";
+  }
+  return "unknown";
+}
+
+std::optional<std::string> FitOptions::validate() const {
+  if (models.empty()) return "models: empty; name at least one of ggx, beckmann, phong";
+  for (std::size_t k = 0; k < models.size(); ++k)
+    for (std::size_t j = k + 1; j < models.size(); ++j)
+      if (models[k] == models[j]) return "models: " + to_string(models[k]) + " is listed twice";
+  if (!(alpha_min >= kSmoothAlpha) || !(alpha_max <= kMaxAlpha) || !(alpha_min < alpha_max))
+    return "alpha_min/alpha_max: need 1e-5 <= alpha_min < alpha_max <= 100";
+  if (!(phong_min_exponent > 0.0) || !std::isfinite(phong_min_exponent))
+    return "phong_min_exponent must be > 0 (alpha_p is fitted in log space)";
+  if (starts < 1 || starts > 100) return "starts must be between 1 and 100";
+  if (!(start_alpha_min > 0.0) || !(start_alpha_min <= start_alpha_max) ||
+      !std::isfinite(start_alpha_max))
+    return "start_alpha_min/start_alpha_max: need 0 < start_alpha_min <= start_alpha_max";
+  if (fit_eta && !(1.0 <= eta_min && eta_min < eta_max && eta_max <= 10.0))
+    return "eta_min/eta_max: need 1 <= eta_min < eta_max <= 10";
+  if (fit_scale && !(0.0 < scale_min && scale_min < scale_max && std::isfinite(scale_max)))
+    return "scale_min/scale_max: need 0 < scale_min < scale_max";
+  if (loss != LossKind::none && !(loss_scale > 0.0 && std::isfinite(loss_scale)))
+    return "loss_scale must be finite and > 0 (in units of sigma, e.g. 3)";
+  if (!(incidence_tolerance > 0.0) || !std::isfinite(incidence_tolerance))
+    return "incidence_tolerance must be finite and > 0 (rad)";
+  if (!std::isfinite(incidence)) return "incidence must be finite (rad)";
+  if (max_iterations < 1) return "max_iterations must be >= 1";
+  if (aperture == ApertureModel::averaged)
+    return "aperture: the aperture-averaged model is not available yet; use the point model";
+  return std::nullopt;
+}
+
+std::vector<double> start_values(Distribution distribution, const FitOptions& o) {
+  std::vector<double> alphas;
+  const int n = std::max(1, o.starts);
+  const double l0 = std::log(o.start_alpha_min), l1 = std::log(o.start_alpha_max);
+  for (int k = 0; k < n; ++k) {
+    const double t = n == 1 ? 0.5 : static_cast<double>(k) / static_cast<double>(n - 1);
+    alphas.push_back(std::exp(l0 + t * (l1 - l0)));
+  }
+  const auto [lo, hi] = alpha_bounds(distribution, o);
+  std::vector<double> out;
+  for (double a : alphas) {
+    double v = distribution == Distribution::phong ? phong_from_beckmann(a) : a;
+    v = std::clamp(v, lo, hi);
+    // Clamping can merge starts (Phong below exponent lo): keep distinct ones only.
+    if (std::none_of(out.begin(), out.end(),
+                     [&](double u) { return std::abs(std::log(u / v)) < 1e-9; }))
+      out.push_back(v);
+  }
+  return out;
+}
+
+std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
+                                                   Distribution distribution, bool fit_eta) {
+  return std::make_unique<ceres::AutoDiffCostFunction<detail::LogResidual, 1, 1, 1, 1>>(
+      new detail::LogResidual(sample, distribution, fit_eta));
+}
+
+std::vector<MeasuredSample> select_samples(const std::vector<MeasuredSample>& samples,
+                                           const FitOptions& o) {
+  std::vector<MeasuredSample> out;
+  for (const auto& s : samples) {
+    if (s.overload || s.masked || !selected_by(s, o)) continue;
+    if (s.below_floor || !(s.value > 0.0)) {
+      if (o.non_positive == NonPositivePolicy::drop) continue;
+      MeasuredSample floored = s;
+      floored.value = std::max(s.value, s.sigma);
+      out.push_back(floored);
+      continue;
+    }
+    out.push_back(s);
+  }
+  return out;
+}
+
+ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution distribution,
+                   const FitOptions& o) {
+  ModelFit r;
+  r.distribution = distribution;
+  r.free_parameters = 1 + (o.fit_eta ? 1 : 0) + (o.fit_scale ? 1 : 0);
+  r.samples_used = selected.size();
+  const auto k = static_cast<std::size_t>(r.free_parameters);
+  if (selected.empty()) {
+    r.refusal =
+        "no usable samples: every selected sample is masked, overloaded or below the floor "
+        "(check the selection, or use non_positive = floor)";
+    return r;
+  }
+  if (selected.size() < k + 2) {
+    r.refusal = "too few samples: " + std::to_string(selected.size()) + " for " +
+                std::to_string(k) + " free parameter(s); need at least " +
+                std::to_string(k + 2) + " to fit and estimate the uncertainty";
+    return r;
+  }
+  const auto [alpha_lo, alpha_hi] = alpha_bounds(distribution, o);
+  double log_alpha = 0.0;
+  double eta = 1.51;
+  double log_scale = 0.0;
+  if (o.fit_eta) {
+    // Start eta at the data's own glass index, clamped into the bounds.
+    double glass = 0.0;
+    for (const auto& s : selected) glass = std::max(glass, std::max(s.eta_i, s.eta_t));
+    eta = std::clamp(glass, o.eta_min, o.eta_max);
+  }
+
+  ceres::Problem::Options po;
+  po.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
+  ceres::Problem problem(po);
+  std::unique_ptr<ceres::LossFunction> loss;
+  if (o.loss == LossKind::huber) loss = std::make_unique<ceres::HuberLoss>(o.loss_scale);
+  if (o.loss == LossKind::cauchy) loss = std::make_unique<ceres::CauchyLoss>(o.loss_scale);
+  std::vector<detail::LogResidual> residuals;
+  residuals.reserve(selected.size());
+  for (const auto& s : selected) {
+    residuals.emplace_back(s, distribution, o.fit_eta);
+    problem.AddResidualBlock(make_residual(s, distribution, o.fit_eta).release(), loss.get(),
+                             &log_alpha, &eta, &log_scale);
+  }
+  problem.SetParameterLowerBound(&log_alpha, 0, std::log(alpha_lo));
+  problem.SetParameterUpperBound(&log_alpha, 0, std::log(alpha_hi));
+  if (o.fit_eta) {
+    problem.SetParameterLowerBound(&eta, 0, o.eta_min);
+    problem.SetParameterUpperBound(&eta, 0, o.eta_max);
+  } else {
+    problem.SetParameterBlockConstant(&eta);
+  }
+  if (o.fit_scale) {
+    problem.SetParameterLowerBound(&log_scale, 0, std::log(o.scale_min));
+    problem.SetParameterUpperBound(&log_scale, 0, std::log(o.scale_max));
+  } else {
+    problem.SetParameterBlockConstant(&log_scale);
+  }
+
+  ceres::Solver::Options so;
+  so.linear_solver_type = ceres::DENSE_QR;
+  so.max_num_iterations = o.max_iterations;
+  so.function_tolerance = 1e-12;
+  so.gradient_tolerance = 1e-12;
+  so.parameter_tolerance = 1e-10;
+  so.num_threads = 1;  // the library starts no threads (design.md)
+  so.logging_type = ceres::SILENT;
+  so.minimizer_progress_to_stdout = false;
+
+  const double eta0 = eta;
+  double best_cost = std::numeric_limits<double>::infinity();
+  double best[3] = {0.0, eta0, 0.0};
+  ceres::Solver::Summary best_summary;
+  for (double start : start_values(distribution, o)) {
+    log_alpha = std::log(start);
+    eta = eta0;
+    log_scale = 0.0;
+    ceres::Solver::Summary summary;
+    ceres::Solve(so, &problem, &summary);
+    ++r.starts_run;
+    r.iterations_total += static_cast<int>(summary.iterations.size());
+    r.time_seconds += summary.total_time_in_seconds;
+    if (summary.termination_type == ceres::FAILURE || !std::isfinite(summary.final_cost))
+      continue;
+    if (summary.final_cost < best_cost) {
+      best_cost = summary.final_cost;
+      best[0] = log_alpha;
+      best[1] = eta;
+      best[2] = log_scale;
+      best_summary = summary;
+      r.start_alpha = start;
+    }
+  }
+  if (!std::isfinite(best_cost)) {
+    r.refusal = "the solver failed from every start (" + best_summary.message +
+                "); check the samples for values the model cannot reach";
+    return r;
+  }
+  log_alpha = best[0];
+  eta = best[1];
+  log_scale = best[2];
+  r.alpha = std::exp(log_alpha);
+  r.eta = o.fit_eta ? eta : 0.0;
+  r.scale = std::exp(log_scale);
+  r.cost = best_cost;
+  r.iterations = static_cast<int>(best_summary.iterations.size());
+  r.termination = std::string(ceres::TerminationTypeToString(best_summary.termination_type)) +
+                  ": " + best_summary.message;
+
+  // Statistics without the loss, from the same residual code in double.
+  double chi2 = 0.0, log2sum = 0.0;
+  for (const auto& res : residuals) {
+    double rk = 0.0;
+    res(&log_alpha, &eta, &log_scale, &rk);
+    chi2 += rk * rk;
+    const double lk = rk / res.inv_relative;
+    log2sum += lk * lk;
+  }
+  const auto n = static_cast<double>(selected.size());
+  const auto kd = static_cast<double>(k);
+  r.chi2 = chi2;
+  r.reduced_chi2 = chi2 / (n - kd);
+  r.residual_rms = std::sqrt(chi2 / n);
+  r.log_rms = std::sqrt(log2sum / n);
+  r.aic = 2.0 * r.cost + 2.0 * kd;
+  r.bic = 2.0 * r.cost + kd * std::log(n);
+
+  // An optimum on a bound is no optimum: the data do not constrain the parameter there.
+  const double bound_tol = 1e-6;
+  if (std::abs(log_alpha - std::log(alpha_lo)) < bound_tol ||
+      std::abs(log_alpha - std::log(alpha_hi)) < bound_tol) {
+    r.refusal = "alpha at its bound (" + fmt_num(r.alpha) + " in [" + fmt_num(alpha_lo) + ", " +
+                fmt_num(alpha_hi) +
+                "]): the data do not constrain it; widen the bounds or check the samples";
+    return r;
+  }
+  if (o.fit_eta && (std::abs(eta - o.eta_min) < bound_tol || std::abs(eta - o.eta_max) < bound_tol)) {
+    r.refusal = "eta at its bound (" + fmt_num(eta) + "): fix eta or widen eta_min/eta_max";
+    return r;
+  }
+  if (o.fit_scale && (std::abs(log_scale - std::log(o.scale_min)) < bound_tol ||
+                      std::abs(log_scale - std::log(o.scale_max)) < bound_tol)) {
+    r.refusal = "scale at its bound (" + fmt_num(r.scale) + "): check the calibration";
+    return r;
+  }
+
+  // Covariance of the free parameters at the optimum, (J^T W J)^-1 with W the robust loss's
+  // weights rho'(r_k^2) at the optimum (the reweighting the robust fit converged to). Not
+  // Ceres' own robustified Jacobian: its second-order (Triggs) correction shrinks J for every
+  // residual of a sigma or more and so inflates sigma for perfectly good data.
+  ceres::Problem cov_problem;
+  for (std::size_t i = 0; i < selected.size(); ++i) {
+    double w = 1.0;
+    if (loss) {
+      double rk = 0.0, rho[3] = {0.0, 0.0, 0.0};
+      residuals[i](&log_alpha, &eta, &log_scale, &rk);
+      loss->Evaluate(rk * rk, rho);
+      w = rho[1];
+    }
+    cov_problem.AddResidualBlock(make_residual(selected[i], distribution, o.fit_eta).release(),
+                                 new ceres::ScaledLoss(nullptr, w, ceres::TAKE_OWNERSHIP),
+                                 &log_alpha, &eta, &log_scale);
+  }
+  if (!o.fit_eta) cov_problem.SetParameterBlockConstant(&eta);
+  if (!o.fit_scale) cov_problem.SetParameterBlockConstant(&log_scale);
+  std::vector<const double*> blocks{&log_alpha};
+  if (o.fit_eta) blocks.push_back(&eta);
+  if (o.fit_scale) blocks.push_back(&log_scale);
+  ceres::Covariance::Options co;
+  co.algorithm_type = ceres::DENSE_SVD;
+  co.null_space_rank = 0;  // a singular J^T J is refused rather than pseudo-inverted
+  co.min_reciprocal_condition_number = 1e-14;
+  co.num_threads = 1;
+  ceres::Covariance covariance(co);
+  std::vector<std::pair<const double*, const double*>> pairs;
+  for (std::size_t a = 0; a < blocks.size(); ++a)
+    for (std::size_t b = a; b < blocks.size(); ++b) pairs.emplace_back(blocks[a], blocks[b]);
+  std::vector<double> cov(blocks.size() * blocks.size(), 0.0);
+  if (!covariance.Compute(pairs, &cov_problem) ||
+      !covariance.GetCovarianceMatrix(blocks, cov.data())) {
+    r.refusal =
+        "covariance rank deficient at the optimum: the samples do not determine the free "
+        "parameters independently (fix eta or scale, or add samples)";
+    return r;
+  }
+  // Birge ratio on the robust cost: outliers the loss discounts must not inflate sigma.
+  const double robust_reduced = 2.0 * r.cost / (n - kd);
+  const double inflate =
+      o.inflate_sigma_by_chi2 ? std::sqrt(std::max(1.0, robust_reduced)) : 1.0;
+  const std::size_t m = blocks.size();
+  auto sd = [&](std::size_t i) { return std::sqrt(std::max(0.0, cov[i * m + i])) * inflate; };
+  // Delta method: sigma(alpha) = alpha sigma(log alpha); likewise for the scale.
+  r.alpha_sigma = r.alpha * sd(0);
+  std::size_t next = 1;
+  if (o.fit_eta) r.eta_sigma = sd(next++);
+  if (o.fit_scale) r.scale_sigma = r.scale * sd(next++);
+
+  const double numbers[] = {r.alpha, r.alpha_sigma, r.eta, r.eta_sigma, r.scale, r.scale_sigma,
+                            r.cost, r.chi2, r.aic, r.bic};
+  if (!std::all_of(std::begin(numbers), std::end(numbers),
+                   [](double x) { return std::isfinite(x); })) {
+    r.refusal = "a result is not finite (alpha, sigma or cost); the fit is not usable";
+    r.alpha_sigma = 0.0;
+    return r;
+  }
+  if (!(r.alpha_sigma > 0.0)) {
+    r.refusal = "sigma(alpha) is zero: the residuals do not depend on alpha at the optimum";
+    return r;
+  }
+  r.ok = true;
+  return r;
+}
+
+double predict(const ModelFit& fit, const MeasuredSample& s) {
+  const Microfacet<double> model{fit.distribution, fit.alpha, G1Form::exact};
+  double eta_i = s.eta_i, eta_t = s.eta_t;
+  if (fit.eta > 0.0) (s.eta_i > s.eta_t ? eta_i : eta_t) = fit.eta;
+  return fit.scale * bsdf(model, s.wi, s.wo, eta_i, eta_t);
+}
+
+std::vector<ValidationRow> validate_fit(const ModelFit& fit,
+                                        const std::vector<MeasuredSample>& samples,
+                                        const FitOptions& o) {
+  struct Group {
+    ValidationRow row;
+    std::vector<double> log_err, rel_err;
+  };
+  std::vector<Group> groups;
+  for (const auto& s : samples) {
+    // Validation compares with measured values only: no flooring, no flagged samples.
+    if (s.overload || s.masked || s.below_floor || !(s.value > 0.0)) continue;
+    if (o.side && s.side != *o.side) continue;
+    auto g = std::find_if(groups.begin(), groups.end(), [&](const Group& x) {
+      return x.row.side == s.side &&
+             std::abs(x.row.incidence - s.incidence) <= o.incidence_tolerance;
+    });
+    if (g == groups.end()) {
+      Group fresh;
+      fresh.row.incidence = s.incidence;
+      fresh.row.side = s.side;
+      fresh.row.in_fit = selected_by(s, o);
+      groups.push_back(fresh);
+      g = groups.end() - 1;
+    }
+    const double f = predict(fit, s);
+    g->log_err.push_back(detail::safe_log(f) - std::log(s.value));
+    g->rel_err.push_back(std::abs(f / s.value - 1.0));
+  }
+  std::vector<ValidationRow> rows;
+  for (auto& g : groups) {
+    g.row.samples = g.log_err.size();
+    double sum = 0.0;
+    for (double e : g.log_err) sum += e * e;
+    g.row.log_rms = std::sqrt(sum / static_cast<double>(g.row.samples));
+    g.row.median_relative_error = median(g.rel_err);
+    rows.push_back(g.row);
+  }
+  std::sort(rows.begin(), rows.end(), [](const ValidationRow& a, const ValidationRow& b) {
+    if (a.side != b.side) return a.side < b.side;
+    return a.incidence < b.incidence;
+  });
+  return rows;
+}
+
+FitReport fit(const std::vector<MeasuredSample>& samples, const FitOptions& o) {
+  FitReport report;
+  report.samples_total = samples.size();
+  if (auto why = o.validate()) {
+    report.refusal = "fit options: " + *why;
+    return report;
+  }
+  for (std::size_t k = 0; k < samples.size(); ++k) {
+    const auto& s = samples[k];
+    if (s.masked || s.overload) continue;  // not measurements: their numbers are not used
+    // A sample the non-positive policy drops needs no uncertainty; a NaN value is still refused.
+    const bool dropped = o.non_positive == NonPositivePolicy::drop &&
+                         (s.below_floor || (std::isfinite(s.value) && !(s.value > 0.0)));
+    if (auto why = check_sample(s, !dropped)) {
+      report.refusal = "sample " + std::to_string(k) + ": " + *why +
+                       " (fix the reduction, or flag the sample masked)";
+      return report;
+    }
+  }
+  std::size_t in_selection = 0;
+  for (const auto& s : samples) in_selection += selected_by(s, o) ? 1 : 0;
+  const auto selected = select_samples(samples, o);
+  report.samples_selected = selected.size();
+  report.samples_left_out = in_selection - selected.size();
+  if (in_selection == 0) {
+    report.refusal =
+        "no sample matches the selection (incidence " + fmt_num(o.incidence) + " rad +- " +
+        fmt_num(o.incidence_tolerance) + "); choose an incidence present in the data";
+    return report;
+  }
+  std::ostringstream cmp;
+  double best_aic = std::numeric_limits<double>::infinity(), second_aic = best_aic;
+  for (Distribution d : o.models) {
+    report.fits.push_back(fit_model(selected, d, o));
+    const ModelFit& f = report.fits.back();
+    report.validation.push_back(f.ok ? validate_fit(f, samples, o) : std::vector<ValidationRow>{});
+    if (!f.ok) continue;
+    cmp << to_string(d) << " AIC " << fmt_num(f.aic) << "; ";
+    if (f.aic < best_aic) {
+      second_aic = best_aic;
+      best_aic = f.aic;
+      report.best = d;
+    } else if (f.aic < second_aic) {
+      second_aic = f.aic;
+    }
+  }
+  if (report.best) {
+    cmp << "best " << to_string(*report.best);
+    if (std::isfinite(second_aic)) {
+      report.best_margin = second_aic - best_aic;
+      cmp << " by " << fmt_num(report.best_margin);
+      // Delta AIC < 2: the data support the runner-up about as well (Burnham and Anderson).
+      if (report.best_margin < 2.0) cmp << " (not decisive: delta AIC < 2)";
+    }
+  } else {
+    cmp << "no model accepted";
+  }
+  report.comparison = cmp.str();
+  return report;
+}
+
+}  // namespace gonio::analysis

@@ -3,5 +3,5 @@ file(GLOB GONIO_DAEMON_COMMON_SOURCES CONFIGURE_DEPENDS src/*.cpp)
 add_library(gonio_daemon_common ${GONIO_DAEMON_COMMON_SOURCES})
 target_include_directories(gonio_daemon_common PUBLIC include)
 target_link_libraries(gonio_daemon_common
-  PUBLIC gonio_protocol
-  PRIVATE SQLite::SQLite3 gonio_warnings)
+  PUBLIC gonio_protocol gonio_analysis
+  PRIVATE SQLite::SQLite3 tomlplusplus::tomlplusplus gonio_warnings)

@@ -1,0 +1,97 @@
+// Sweep plans (docs/plan-file.md): what to measure, read from a TOML plan file, checked against
+// the rig before anything moves, expanded into points and ordered to minimise motion time.
+#pragma once
+
+#include <optional>
+#include <stdexcept>
+#include <string>
+#include <string_view>
+#include <vector>
+
+#include "gonio/analysis/geometry.hpp"
+#include "gonio/protocol/rig.hpp"
+
+namespace gonio::daemon {
+
+// "FILE:LINE:COL: what is wrong (what to do)", like RigError.
+class PlanError : public std::runtime_error {
+ public:
+  using std::runtime_error::runtime_error;
+};
+
+struct OutgoingRange {
+  analysis::Lobe side = analysis::Lobe::transmission;
+  double from = 0, to = 0, step = 0;  // radians, signed theta_o
+};
+
+struct Refinement {
+  double half_width = 0;  // radians around the direction; 0 = off
+  double step = 0;
+};
+
+struct Plan {
+  std::string name, description;
+  std::vector<double> incidences;  // radians, signed theta_i
+  analysis::Medium lit_from = analysis::Medium::air;
+  std::vector<analysis::Lobe> sides;
+  std::vector<OutgoingRange> outgoing;
+  std::vector<double> azimuths{0.0};  // phi_o, radians (out-of-plane rigs only)
+  Refinement near_specular, near_refraction, near_critical;
+  bool isotropic = true;
+  double integration = 0.1;  // seconds
+  int repeats = 1;
+  int reference_every = 0;   // points between incident-beam references (0: only at the start)
+  int dark_every = 0;
+  double drift_limit = 0.02;
+  int retries = 3;
+  bool refuse_blocked = false;  // blocked = "refuse" instead of "mask"
+  std::string source_name;
+};
+
+// Parses a plan; lit_from and isotropic default to the rig's [sample]. Throws PlanError.
+Plan parse_plan(std::string_view text, const std::string& source_name, const protocol::Rig& rig);
+Plan load_plan(const std::string& path, const protocol::Rig& rig);
+
+// One point of an expanded plan, in measurement order.
+struct SweepPoint {
+  analysis::MeasurementPoint point;
+  analysis::AxisAngles axes;  // targets, radians
+  bool masked = false;
+  std::string mask_reason;
+};
+
+struct SweepEstimate {
+  double motion = 0;       // seconds of axis motion (slowest axis per move, backlash legs counted)
+  double settle = 0;       // settle after every move
+  double integration = 0;  // detector integration, repeats and range settles included
+  double references = 0;   // incident-beam references and darks
+  double total() const { return motion + settle + integration + references; }
+};
+
+struct ExpandedPlan {
+  std::vector<SweepPoint> points;  // measurement order; masked points kept in place
+  int dropped_by_symmetry = 0;     // points an isotropic sample makes redundant
+  int masked = 0;
+  SweepEstimate estimate;
+};
+
+// Expands, checks and orders. Throws PlanError naming every offending point (unreachable, outside
+// a soft limit, or blocked with blocked = "refuse"); nothing has moved when it throws.
+ExpandedPlan expand_plan(const Plan& plan, const protocol::Rig& rig);
+
+// Seconds a move of `distance` takes on a trapezoidal (or triangular) velocity profile.
+double trapezoid_time(double distance, double speed, double acceleration);
+
+// Motion model the planner and the estimate share: all axes start together; a move takes its
+// slowest axis's time; an axis arriving against its backlash side first overshoots by its
+// backlash (clamped to the soft limits) and then approaches, which costs a second short move.
+double move_time(const protocol::Rig& rig, const analysis::AxisAngles& from,
+                 const analysis::AxisAngles& to);
+
+// The same points in the naive nested-loop order (incidence, azimuth, theta_o ascending) for
+// comparison in the benchmarks.
+std::vector<SweepPoint> nested_loop_order(std::vector<SweepPoint> points);
+SweepEstimate estimate(const Plan& plan, const protocol::Rig& rig,
+                       const std::vector<SweepPoint>& ordered);
+
+}  // namespace gonio::daemon

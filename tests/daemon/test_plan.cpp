@@ -1,0 +1,181 @@
+// Plans: parsing with file:line errors, expansion (refinement, symmetry, masking), the check
+// against the rig before any motion, and the planner's order and estimate.
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <fstream>
+#include <sstream>
+
+#include "gonio/daemon/plan.hpp"
+
+namespace gd = gonio::daemon;
+namespace ga = gonio::analysis;
+namespace gp = gonio::protocol;
+
+namespace {
+
+gp::Rig example_rig() { return gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml"); }
+
+const char* kMinimal = R"(
+[plan]
+name = "t"
+[sweep]
+incidences = [30.0]
+sides = ["transmission"]
+[[sweep.outgoing]]
+side = "transmission"
+from = -40.0
+to = 40.0
+step = 10.0
+[acquisition]
+integration = 0.1
+)";
+
+std::string refusal(const std::string& text, const gp::Rig& rig) {
+  try {
+    gd::expand_plan(gd::parse_plan(text, "bad.toml", rig), rig);
+  } catch (const gd::PlanError& e) {
+    return e.what();
+  }
+  return "";
+}
+
+}  // namespace
+
+TEST(Plan, ExamplePlansParseAndExpand) {
+  const gp::Rig rig = example_rig();
+  for (const char* name : {"paper", "quick-normal"}) {
+    const std::string path = std::string(GONIO_SOURCE_DIR) + "/plans/" + name + ".toml";
+    const gd::Plan plan = gd::load_plan(path, rig);
+    const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
+    EXPECT_GT(expanded.points.size(), 10u) << name;
+    EXPECT_GT(expanded.estimate.total(), 0.0) << name;
+    for (const auto& p : expanded.points) {
+      if (p.masked) continue;
+      for (const auto& axis : rig.axes) {
+        const double target = axis.role == gp::AxisRole::sample_rotation ? p.axes.sample : p.axes.detector;
+        EXPECT_TRUE(axis.soft_limits.contains(target)) << name << " axis " << axis.name;
+      }
+    }
+  }
+}
+
+TEST(Plan, SymmetryDropsMirrorPointsAtNormalIncidence) {
+  const gp::Rig rig = example_rig();
+  const gd::Plan plan = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/quick-normal.toml", rig);
+  const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
+  EXPECT_GT(expanded.dropped_by_symmetry, 0);
+  for (const auto& p : expanded.points) EXPECT_GE(p.point.theta_o, -1e-9);
+  gd::Plan anisotropic = plan;
+  anisotropic.isotropic = false;
+  const gd::ExpandedPlan full = gd::expand_plan(anisotropic, rig);
+  EXPECT_EQ(full.dropped_by_symmetry, 0);
+  EXPECT_EQ(full.points.size(), expanded.points.size() + static_cast<size_t>(expanded.dropped_by_symmetry));
+}
+
+TEST(Plan, RefinementAddsPointsNearTheRefractedDirection) {
+  const gp::Rig rig = example_rig();
+  std::string text = kMinimal;
+  const auto coarse = gd::expand_plan(gd::parse_plan(text, "t.toml", rig), rig);
+  const std::string refined_text = std::string(kMinimal).replace(
+      std::string(kMinimal).find("[acquisition]"), 13,
+      "[sweep.refine]\nnear_refraction = { half_width = 4.0, step = 1.0 }\n[acquisition]");
+  const auto refined = gd::expand_plan(gd::parse_plan(refined_text, "t.toml", rig), rig);
+  EXPECT_GT(refined.points.size(), coarse.points.size());
+  const double theta_t = std::asin(std::sin(ga::deg_to_rad(30)) / rig.sample.index);
+  int near = 0;
+  for (const auto& p : refined.points)
+    if (std::abs(p.point.theta_o - theta_t) <= ga::deg_to_rad(4.0) + 1e-9) ++near;
+  EXPECT_GE(near, 8);
+}
+
+TEST(Plan, ReflectionIntoTheSourceIsMasked) {
+  const gp::Rig rig = example_rig();
+  // Retro-reflection: theta_o = -theta_i puts the detector on the source.
+  const std::string text = R"(
+[plan]
+name = "retro"
+[sweep]
+incidences = [20.0]
+sides = ["reflection"]
+[[sweep.outgoing]]
+side = "reflection"
+from = -30.0
+to = 30.0
+step = 1.0
+[acquisition]
+integration = 0.1
+)";
+  const auto expanded = gd::expand_plan(gd::parse_plan(text, "retro.toml", rig), rig);
+  EXPECT_GT(expanded.masked, 0);
+  for (const auto& p : expanded.points)
+    if (std::abs(p.point.theta_o + ga::deg_to_rad(20)) < 1e-9) {
+      EXPECT_TRUE(p.masked);
+    }
+  std::string refuse = text;
+  refuse += "blocked = \"refuse\"\n";
+  const std::string message = refusal(refuse, rig);
+  EXPECT_NE(message.find("blocked by 'detector shadows the source'"), std::string::npos) << message;
+}
+
+TEST(Plan, BadPlansAreRefusedWithTheirPlace) {
+  const gp::Rig rig = example_rig();
+  struct Bad {
+    std::string text;
+    std::string expected;
+  };
+  auto with = [](const std::string& from, const std::string& to) {
+    std::string s = kMinimal;
+    const auto at = s.find(from);
+    EXPECT_NE(at, std::string::npos) << from;
+    return s.replace(at, from.size(), to);
+  };
+  const std::vector<Bad> cases = {
+      {with("name = \"t\"", "name = \"t\"\ncolour = 3"), "bad.toml:4:10: unknown key 'colour' in [plan]"},
+      {with("incidences = [30.0]", "incidences = []"), "'incidences' must be a non-empty array"},
+      {with("incidences = [30.0]", "incidences = [95.0]"), "(-90, 90)"},
+      {with("step = 10.0", "step = 0.0"), "step must be > 0"},
+      {with("from = -40.0", "from = 50.0"), "from <= to"},
+      {with("sides = [\"transmission\"]", "sides = [\"reflection\"]"), "side not listed"},
+      {with("sides = [\"transmission\"]", "sides = [\"transmision\"]"), "side must be"},
+      {with("integration = 0.1", "integration = -1"), "integration must be"},
+      {with("integration = 0.1", "integration = 0.1\nrepeats = 0"), "'repeats' must be between 1"},
+      {with("[sweep]", "[sweep]\nazimuths = [0.0, 45.0]"), "this rig is in-plane"},
+      {with("[plan]", "[plan]\n[plan.x]"), "bad.toml"},
+      {"[plan\nname=1", "not valid TOML"},
+      {with("integration = 0.1", "integration = \"fast\""), "'integration' must be a number"},
+  };
+  for (const Bad& b : cases) {
+    const std::string message = refusal(b.text, rig);
+    EXPECT_NE(message.find(b.expected), std::string::npos)
+        << "expected '" << b.expected << "' in: " << message;
+  }
+}
+
+TEST(Plan, PointsOutsideTheSoftLimitsAreRefusedByName) {
+  gp::Rig rig = example_rig();
+  for (auto& axis : rig.axes)
+    if (axis.role == gp::AxisRole::detector_arm) axis.soft_limits = {ga::deg_to_rad(150), ga::deg_to_rad(210)};
+  const std::string message = refusal(kMinimal, rig);
+  EXPECT_NE(message.find("cannot be measured on this rig (nothing has moved)"), std::string::npos) << message;
+  EXPECT_NE(message.find("theta_o -40"), std::string::npos) << message;
+}
+
+TEST(Plan, TrapezoidTimeMatchesTheFormula) {
+  // Triangular: never reaches cruise, t = 2 sqrt(D / a).
+  EXPECT_NEAR(gd::trapezoid_time(1.0, 10.0, 4.0), 2.0 * std::sqrt(1.0 / 4.0), 1e-12);
+  // Trapezoidal: D / v + v / a.
+  EXPECT_NEAR(gd::trapezoid_time(100.0, 10.0, 4.0), 100.0 / 10.0 + 10.0 / 4.0, 1e-12);
+  EXPECT_EQ(gd::trapezoid_time(0.0, 10.0, 4.0), 0.0);
+  // Continuous at the switch-over distance v^2 / a.
+  EXPECT_NEAR(gd::trapezoid_time(25.0 - 1e-9, 10.0, 4.0), gd::trapezoid_time(25.0 + 1e-9, 10.0, 4.0), 1e-6);
+}
+
+TEST(Plan, PlannerIsNoSlowerThanTheNestedLoop) {
+  const gp::Rig rig = example_rig();
+  const gd::Plan plan = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/paper.toml", rig);
+  const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
+  const auto naive = gd::estimate(plan, rig, gd::nested_loop_order(expanded.points));
+  EXPECT_LE(expanded.estimate.motion, naive.motion * (1 + 1e-12));
+  EXPECT_EQ(expanded.estimate.integration, naive.integration);  // same points, same work
+}

@@ -140,27 +140,38 @@ class SimAxis {
   void reboot();
 
  private:
-  struct Segment {  // constant acceleration from t0 for `duration`, motor monotone within
+  struct Segment {  // constant acceleration from t0 for `duration`; the motor is monotone within
     double t0, p0, v0, a, duration;
   };
   enum class Pending { none, limit_low, limit_high, stall, reboot, homed };
+  // Everything a pending end-of-motion event changes (so state_at can apply it to a copy).
+  struct Controller {
+    double origin = 0.0;  // physical = controller + origin
+    double physical_target = 0.0;
+    bool homed = false, homing = false, rebooted = false;
+    std::uint16_t latched = 0;  // stall / following-error / limit bits, until CONTROL = 4
+    std::uint16_t fault_code = 0;
+    std::uint16_t move_count = 0;
+    std::uint16_t regs[reg::main_count] = {};  // TARGET, SPEED, ACCEL, HOME_OFFSET, WINDOW words
+  };
 
   int command_locked(ControlCode code, double now);
-  int start_move_locked(double physical_target, double now, bool homing);
-  void settle_locked(double now);  // applies a pending end-of-motion event whose time has come
+  void start_motion_locked(double now, double physical_target, bool homing);
+  void settle_locked(double now);
+  void apply_event(Controller& c, Pending event, double t) const;
   void plan_locked(double now, double physical_target);
-  void cut_at_locked(double t);    // truncates the motion at t (stops dead there)
+  void cut_at_locked(double t);
+  void check_limits_locked();
+  const Segment* segment_at(double t) const;
   double motor_at(double t) const;
   double velocity_at(double t) const;
   double load_at(double t) const;
   double motion_end() const;
-  SimAxisState state_locked(double t) const;
-  std::uint16_t status_locked(double t) const;
-  double encoder_read_locked(double t);  // controller coordinates with noise
-  void power_up_registers_locked();
-  double to_physical(double controller_deg) const { return controller_deg + origin_; }
-  double to_controller(double physical_deg) const { return physical_deg - origin_; }
-  std::int32_t target_steps() const;
+  SimAxisState evaluate(const Controller& c, double t) const;
+  std::uint32_t get32(const Controller& c, int address) const;
+  void set32(Controller& c, int address, std::uint32_t value) const;
+  void power_up_registers(Controller& c, double load) const;
+  double gaussian();
   void log_locked(double t, double target_deg, const char* kind);
 
   SimAxisConfig config_;
@@ -169,24 +180,14 @@ class SimAxis {
   FaultScript* faults_;
   std::mutex mutex_;
 
-  // Motion: rest at p_rest_ after the segments; the load at the start of each segment.
-  std::vector<Segment> segments_;
-  std::vector<double> load_start_;
-  double rest_motor_ = 0.0, rest_load_ = 0.0;
-  double t_command_ = 0.0;      // when the current profile was planned
-  double motion_start_ = 0.0;   // when the current motion was commanded (for reports)
+  std::vector<Segment> segments_;   // the motion planned at t_command_
+  std::vector<double> load_start_;  // the load at the start of each segment (backlash play)
+  double rest_motor_ = 0.0, rest_load_ = 0.0;  // after the last segment
+  double t_command_ = 0.0;
   Pending pending_ = Pending::none;
   double pending_time_ = 0.0;
-  double physical_target_ = 0.0;
-
-  // Controller state.
-  double origin_ = 0.0;  // physical = controller + origin
-  bool homed_ = false, homing_ = false, rebooted_ = false;
-  std::uint16_t latched_ = 0;  // stall / following error / limit bits latched until CONTROL = 4
-  std::uint16_t fault_code_ = 0;
-  std::uint16_t move_count_ = 0;
-  std::uint16_t regs_[reg::main_count] = {};  // TARGET, SPEED, ACCEL, HOME_OFFSET, WINDOW words
-  std::uint64_t noise_state_;
+  Controller ctl_;
+  std::uint64_t noise_state_ = 0;
 };
 
 }  // namespace gonio::sim

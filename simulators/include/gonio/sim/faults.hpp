@@ -16,9 +16,9 @@
 #pragma once
 
 #include <cstdint>
+#include <map>
 #include <mutex>
 #include <optional>
-#include <random>
 #include <string>
 #include <vector>
 
@@ -60,6 +60,8 @@ class FaultScript {
  public:
   FaultScript() = default;  // no faults
   FaultScript(std::vector<Fault> faults, std::uint64_t seed);
+  FaultScript(FaultScript&& other) noexcept;  // not thread-safe against the moved-from script
+  FaultScript& operator=(FaultScript&& other) noexcept;
 
   // Parses a script file; throws std::runtime_error naming file:line and what is wrong.
   static FaultScript load(const std::string& path, std::uint64_t seed);
@@ -75,13 +77,15 @@ class FaultScript {
   const std::vector<Fault>& faults() const { return faults_; }
 
  private:
+  // Counts per (site, unit); unit -1 holds the count of all events of the site, which faults
+  // without a unit use. Probability draws hash (seed, fault, unit, event number), so they do
+  // not depend on how the events of different units interleave.
+  std::int64_t next_count(FaultSite site, int unit);
   std::vector<Fault> faults_;
-  std::vector<std::int64_t> remaining_;  // per fault: how many more times it fires
-  std::vector<std::int64_t> seen_;       // per (site, unit) counters, flattened
-  std::mt19937_64 rng_;
-  std::mutex mutex_;
-  std::int64_t& counter(FaultSite site, int unit);
-  std::vector<std::pair<std::pair<int, int>, std::int64_t>> counters_;
+  std::vector<std::int64_t> fired_;  // per fault: how many times it fired
+  std::map<std::pair<int, int>, std::int64_t> counters_;
+  std::uint64_t seed_ = 0;
+  mutable std::mutex mutex_;
 };
 
 }  // namespace gonio::sim

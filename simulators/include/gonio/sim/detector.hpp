@@ -14,6 +14,7 @@
 #include <functional>
 #include <memory>
 #include <mutex>
+#include <optional>
 #include <random>
 #include <string>
 #include <thread>
@@ -71,6 +72,7 @@ class SimDetector {
   std::int64_t reads_during_settle() const { return reads_during_settle_.load(); }
   std::int64_t queries() const { return queries_.load(); }
   const SimDetectorConfig& config() const { return config_; }
+  const VirtualClock& clock() const { return clock_; }
 
  private:
   struct Measured { double value; int range; bool overload; };

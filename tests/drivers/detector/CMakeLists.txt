@@ -1,0 +1,12 @@
+# Detector driver tests: pure parsing, then the driver against the simulated detector over TCP,
+# a pty (libserialport with the test-only pty shim preloaded) and USBTMC (under umockdev).
+gonio_test(detector_parse_test SOURCES test_parse.cpp LIBS gonio_drivers)
+gonio_test(detector_tcp_test SOURCES test_tcp.cpp LIBS gonio_drivers gonio_sim)
+
+# libserialport needs the shim on ptys: preload it into the test process (never into goniod).
+add_executable(detector_serial_test test_serial.cpp)
+target_link_libraries(detector_serial_test PRIVATE gonio_drivers gonio_sim GTest::gtest_main
+  gonio_warnings)
+add_dependencies(detector_serial_test gonio_pty_shim)
+gtest_discover_tests(detector_serial_test DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "LD_PRELOAD=$<TARGET_FILE:gonio_pty_shim>")

@@ -1,0 +1,10 @@
+# Test-only support libraries. gonio_pty_shim: LD_PRELOAD library that lets libserialport open
+# ptys (pty_shim.c); tests set it through the CTest ENVIRONMENT property, never production code.
+add_library(gonio_pty_shim SHARED pty_shim.c)
+set_target_properties(gonio_pty_shim PROPERTIES C_STANDARD 11 C_EXTENSIONS OFF)
+target_link_libraries(gonio_pty_shim PRIVATE ${CMAKE_DL_LIBS} gonio_warnings)
+
+# Process helpers shared by the tests that run the project's programs.
+add_library(gonio_test_support STATIC run_command.cpp)
+target_include_directories(gonio_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(gonio_test_support PRIVATE gonio_warnings)

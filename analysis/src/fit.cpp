@@ -6,6 +6,7 @@
 #include <cmath>
 #include <limits>
 #include <sstream>
+#include <stdexcept>
 
 #include "fit_residual.hpp"
 
@@ -100,8 +101,15 @@ std::optional<std::string> FitOptions::validate() const {
     return "incidence_tolerance must be finite and > 0 (rad)";
   if (!std::isfinite(incidence)) return "incidence must be finite (rad)";
   if (max_iterations < 1) return "max_iterations must be >= 1";
-  if (aperture == ApertureModel::averaged)
-    return "aperture: the aperture-averaged model is not available yet; use the point model";
+  if (aperture == ApertureModel::averaged) {
+    if (auto why = gonio::analysis::validate(aperture_options)) return "aperture_options: " + *why;
+    if (fit_eta)
+      return "fit_eta with the aperture-averaged model: the rules are built for the samples' "
+             "indices; fix eta or use the point model";
+    if (!(aperture_rebuild_tolerance > 0.0 && aperture_rebuild_tolerance < 0.3))
+      return "aperture_rebuild_tolerance must be in (0, 0.3) (rules hold to ~30 % in alpha)";
+    if (aperture_max_rebuilds < 1) return "aperture_max_rebuilds must be >= 1";
+  }
   return std::nullopt;
 }
 
@@ -127,9 +135,10 @@ std::vector<double> start_values(Distribution distribution, const FitOptions& o)
 }
 
 std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
-                                                   Distribution distribution, bool fit_eta) {
+                                                   Distribution distribution, bool fit_eta,
+                                                   const ApertureRule* rule) {
   return std::make_unique<ceres::AutoDiffCostFunction<detail::LogResidual, 1, 1, 1, 1>>(
-      new detail::LogResidual(sample, distribution, fit_eta));
+      new detail::LogResidual(sample, distribution, fit_eta, rule));
 }
 
 std::vector<MeasuredSample> select_samples(const std::vector<MeasuredSample>& samples,
@@ -249,6 +258,72 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   log_alpha = best[0];
   eta = best[1];
   log_scale = best[2];
+
+  // Aperture-averaged refinement from the point optimum: per-sample rules built at the current
+  // alpha, solved, rebuilt while alpha still moves (a rule is accurate only near its alpha).
+  std::vector<ApertureRule> rules;
+  if (o.aperture == ApertureModel::averaged) {
+    r.aperture = o.aperture_options;
+    rules.resize(selected.size());  // never resized again: the residuals point into it
+    auto rebuild = [&](double alpha_now) -> std::optional<std::string> {
+      const Microfacet<double> model{distribution, alpha_now, G1Form::exact};
+      try {
+        for (std::size_t i = 0; i < selected.size(); ++i) {
+          const auto& s = selected[i];
+          rules[i] = make_aperture_rule(model, s.wi, s.wo, s.eta_i, s.eta_t, o.aperture_options);
+        }
+      } catch (const std::invalid_argument& e) {
+        return std::string(e.what());
+      }
+      return std::nullopt;
+    };
+    ceres::Problem averaged(po);
+    residuals.clear();
+    for (std::size_t i = 0; i < selected.size(); ++i) {
+      residuals.emplace_back(selected[i], distribution, false, &rules[i]);
+      averaged.AddResidualBlock(make_residual(selected[i], distribution, false, &rules[i]).release(),
+                                loss.get(), &log_alpha, &eta, &log_scale);
+    }
+    averaged.SetParameterLowerBound(&log_alpha, 0, std::log(alpha_lo));
+    averaged.SetParameterUpperBound(&log_alpha, 0, std::log(alpha_hi));
+    averaged.SetParameterBlockConstant(&eta);
+    if (o.fit_scale) {
+      averaged.SetParameterLowerBound(&log_scale, 0, std::log(o.scale_min));
+      averaged.SetParameterUpperBound(&log_scale, 0, std::log(o.scale_max));
+    } else {
+      averaged.SetParameterBlockConstant(&log_scale);
+    }
+    bool settled = false;
+    double rule_alpha = std::exp(log_alpha);
+    for (int round = 0; round <= o.aperture_max_rebuilds && !settled; ++round) {
+      if (auto why = rebuild(rule_alpha)) {
+        r.refusal = "aperture rule: " + *why;
+        return r;
+      }
+      r.aperture_rebuilds = round;
+      ceres::Solver::Summary summary;
+      ceres::Solve(so, &averaged, &summary);
+      r.iterations_total += static_cast<int>(summary.iterations.size());
+      r.time_seconds += summary.total_time_in_seconds;
+      if (summary.termination_type == ceres::FAILURE || !std::isfinite(summary.final_cost)) {
+        r.refusal = "the aperture-averaged solve failed (" + summary.message + ")";
+        return r;
+      }
+      best_cost = summary.final_cost;
+      best_summary = summary;
+      const double moved = std::abs(log_alpha - std::log(rule_alpha));
+      settled = moved <= std::log1p(o.aperture_rebuild_tolerance);
+      rule_alpha = std::exp(log_alpha);
+    }
+    if (!settled) {
+      r.alpha = std::exp(log_alpha);
+      r.refusal = "the aperture-averaged fit did not settle: alpha still moved by more than " +
+                  fmt_num(o.aperture_rebuild_tolerance) + " after " +
+                  std::to_string(o.aperture_max_rebuilds) + " rule rebuilds";
+      return r;
+    }
+  }
+
   r.alpha = std::exp(log_alpha);
   r.eta = o.fit_eta ? eta : 0.0;
   r.scale = std::exp(log_scale);
@@ -307,7 +382,8 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
       loss->Evaluate(rk * rk, rho);
       w = rho[1];
     }
-    cov_problem.AddResidualBlock(make_residual(selected[i], distribution, o.fit_eta).release(),
+    const ApertureRule* rule = rules.empty() ? nullptr : &rules[i];
+    cov_problem.AddResidualBlock(make_residual(selected[i], distribution, o.fit_eta, rule).release(),
                                  new ceres::ScaledLoss(nullptr, w, ceres::TAKE_OWNERSHIP),
                                  &log_alpha, &eta, &log_scale);
   }
@@ -365,6 +441,10 @@ double predict(const ModelFit& fit, const MeasuredSample& s) {
   const Microfacet<double> model{fit.distribution, fit.alpha, G1Form::exact};
   double eta_i = s.eta_i, eta_t = s.eta_t;
   if (fit.eta > 0.0) (s.eta_i > s.eta_t ? eta_i : eta_t) = fit.eta;
+  if (fit.aperture) {
+    // The options were validated before the fit; a throw here would be a programmer error.
+    return fit.scale * aperture_average(model, s.wi, s.wo, eta_i, eta_t, *fit.aperture).value;
+  }
   return fit.scale * bsdf(model, s.wi, s.wo, eta_i, eta_t);
 }
 

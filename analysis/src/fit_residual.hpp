@@ -3,6 +3,7 @@
 
 #include <cmath>
 
+#include "gonio/analysis/aperture.hpp"
 #include "gonio/analysis/fit.hpp"
 #include "gonio/analysis/microfacet.hpp"
 
@@ -29,8 +30,10 @@ struct LogResidual {
   Distribution distribution = Distribution::ggx;
   bool fit_eta = false;
   bool glass_is_i = false;  // the fitted eta replaces eta_i (else eta_t)
+  const ApertureRule* rule = nullptr;  // aperture average through this rule (eta fixed)
 
-  LogResidual(const MeasuredSample& s, Distribution d, bool fit_eta_)
+  LogResidual(const MeasuredSample& s, Distribution d, bool fit_eta_,
+              const ApertureRule* rule_ = nullptr)
       : wi(s.wi),
         wo(s.wo),
         eta_i(s.eta_i),
@@ -39,14 +42,17 @@ struct LogResidual {
         inv_relative(s.value / s.sigma),
         distribution(d),
         fit_eta(fit_eta_),
-        glass_is_i(s.eta_i > s.eta_t) {}
+        glass_is_i(s.eta_i > s.eta_t),
+        rule(rule_) {}
 
   template <class T>
   T log_model(const T* log_alpha, const T* eta, const T* log_scale) const {
     using std::exp;
     const Microfacet<T> model{distribution, exp(log_alpha[0]), G1Form::exact};
     T f;
-    if (fit_eta) {
+    if (rule != nullptr) {
+      f = aperture_average(model, eta_i, eta_t, *rule);
+    } else if (fit_eta) {
       const T ei = glass_is_i ? eta[0] : T(eta_i);
       const T et = glass_is_i ? T(eta_t) : eta[0];
       f = bsdf(model, Vec3<T>(wi), Vec3<T>(wo), ei, et);

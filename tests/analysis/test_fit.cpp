@@ -150,6 +150,54 @@ TEST(Fit, AntiGlareBeckmann0023Within3PercentWithFineSampling) {
   EXPECT_LT(fit_of(report, Distribution::beckmann).samples_used, data.size());
 }
 
+// Anti-glare glass seen through a detector of 0.5 deg half-angle: the lobe is not flat across
+// the aperture, so the averaged model recovers alpha and the point model is biased.
+TEST(Fit, AntiGlareThroughAFiniteApertureNeedsTheAveragedModel) {
+  const ga::Microfacet<double> truth{Distribution::beckmann, 0.023};
+  ga::ApertureOptions aperture;
+  aperture.detector_half_angle = 0.5 * kDeg;
+  aperture.tolerance = 1e-6;
+  std::mt19937 rng(17);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::vector<MeasuredSample> data;
+  const double noise = 0.03, floor = 1e-5;
+  for (double t : grid(0.0, 4.0, 0.05)) {
+    MeasuredSample s;
+    s.wi = {0.0, 0.0, 1.0};
+    s.wo = {-std::sin(t * kDeg), 0.0, -std::cos(t * kDeg)};
+    const double f = ga::aperture_average(truth, s.wi, s.wo, 1.0, kGlass, aperture).value;
+    s.value = f * std::exp(noise * normal(rng));
+    s.sigma = noise * s.value;
+    if (!(f > floor)) {
+      s.below_floor = true;
+      s.value = floor * normal(rng);
+      s.sigma = floor;
+    }
+    data.push_back(s);
+  }
+  ga::FitOptions options;
+  options.models = {Distribution::beckmann, Distribution::ggx};
+  options.aperture = ga::ApertureModel::averaged;
+  options.aperture_options = aperture;
+  options.aperture_options.tolerance = 1e-5;
+  const auto averaged = ga::fit(data, options);
+  expect_recovered(averaged, Distribution::beckmann, 0.023, 0.03);
+  const auto& fa = fit_of(averaged, Distribution::beckmann);
+  EXPECT_TRUE(fa.aperture);
+  EXPECT_LT(fa.reduced_chi2, 2.0);
+  options.aperture = ga::ApertureModel::point;
+  const auto point = ga::fit(data, options);
+  ASSERT_FALSE(point.refusal);
+  const auto& fp = fit_of(point, Distribution::beckmann);
+  // The point model widens its lobe to mimic the averaging (or is refused): it is biased far
+  // beyond the averaged fit's error, and fits the data worse.
+  const double point_bias = fp.alpha / 0.023 - 1.0;
+  RecordProperty("point_model_bias_percent", std::to_string(100.0 * point_bias));
+  RecordProperty("averaged_error_percent", std::to_string(100.0 * (fa.alpha / 0.023 - 1.0)));
+  EXPECT_GT(point_bias, 0.05) << "point alpha " << fp.alpha << " averaged " << fa.alpha;
+  EXPECT_GT(fp.chi2, 2.0 * fa.chi2);
+}
+
 TEST(Fit, NearlySmoothAndVeryRough) {
   {
     const ga::Microfacet<double> truth{Distribution::ggx, 1e-3};

@@ -14,6 +14,7 @@
 #include <string>
 #include <vector>
 
+#include "gonio/analysis/aperture.hpp"
 #include "gonio/analysis/microfacet.hpp"
 #include "gonio/analysis/vec3.hpp"
 
@@ -50,8 +51,11 @@ enum class NonPositivePolicy {
          // keep the sample; its relative uncertainty is then sigma / max(value, sigma) <= 1
 };
 
-// Aperture averaging is provided by aperture.hpp (another part); until it lands only the point
-// model is fitted and asking for the average is refused by FitOptions::validate.
+// What the model predicts for one sample: the point value f_s(wi, wo), or the average over the
+// detector (and source) cones that the detector actually saw (aperture.hpp). The averaged fit
+// uses a fixed cubature rule per sample (make_aperture_rule) built at the current alpha and
+// rebuilt whenever alpha has moved by more than aperture_rebuild_tolerance; the multi-start runs
+// on the point model (cheap) and the averaged fit refines from its best optimum.
 enum class ApertureModel { point, averaged };
 
 struct FitOptions {
@@ -87,6 +91,9 @@ struct FitOptions {
 
   NonPositivePolicy non_positive = NonPositivePolicy::drop;
   ApertureModel aperture = ApertureModel::point;
+  ApertureOptions aperture_options;  // cone half-angles and quadrature tolerance (averaged only)
+  double aperture_rebuild_tolerance = 0.02;  // relative change of alpha that rebuilds the rules
+  int aperture_max_rebuilds = 10;
 
   int max_iterations = 200;
   // Scale sigma by sqrt(2 cost / (N - k)) when that exceeds 1 (Birge ratio, on the robust cost):
@@ -109,6 +116,8 @@ struct ModelFit {
   double eta = 0.0, eta_sigma = 0.0;  // when fitted (else eta = 0)
   double scale = 1.0, scale_sigma = 0.0;  // when fitted (else 1, 0)
   int free_parameters = 1;
+  std::optional<ApertureOptions> aperture;  // set when the aperture-averaged model was fitted
+  int aperture_rebuilds = 0;  // times the per-sample rules were rebuilt at a new alpha
 
   double cost = 0.0;  // Ceres final cost: 1/2 sum rho(r^2), robust loss included
   double chi2 = 0.0;  // sum r^2 without the loss
@@ -160,7 +169,7 @@ std::vector<ValidationRow> validate_fit(const ModelFit& fit,
                                         const FitOptions& options);
 
 // The model a fit describes (alpha, and eta / scale when fitted), evaluated at a sample's
-// geometry (point value).
+// geometry: the point value, or the adaptive aperture average when the fit was averaged.
 double predict(const ModelFit& fit, const MeasuredSample& sample);
 
 // Samples of `samples` that the options select and that can enter the fit (not overload,
@@ -169,9 +178,12 @@ std::vector<MeasuredSample> select_samples(const std::vector<MeasuredSample>& sa
                                            const FitOptions& options);
 
 // The log-space residual of one sample as a Ceres cost function (automatic differentiation),
-// parameter blocks {log alpha, eta, log scale}, each of size 1. Exposed for gradient checks.
+// parameter blocks {log alpha, eta, log scale}, each of size 1. With a rule, the model is the
+// aperture average through that rule (which must outlive the cost function; eta fixed).
+// Exposed for gradient checks.
 std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
-                                                   Distribution distribution, bool fit_eta);
+                                                   Distribution distribution, bool fit_eta,
+                                                   const ApertureRule* rule = nullptr);
 
 // Log-spaced starting values of the fitted parameter (alpha, or Phong's exponent).
 std::vector<double> start_values(Distribution distribution, const FitOptions& options);

@@ -8,5 +8,5 @@ target_link_libraries(gonio_sim
   PRIVATE PkgConfig::MODBUS tomlplusplus::tomlplusplus util gonio_warnings)
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/gonio-sim/main.cpp)
   add_executable(gonio-sim gonio-sim/main.cpp)
-  target_link_libraries(gonio-sim PRIVATE gonio_sim gonio_warnings)
+  target_link_libraries(gonio-sim PRIVATE gonio_sim CLI11::CLI11 gonio_warnings)
 endif()

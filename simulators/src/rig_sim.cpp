@@ -1,0 +1,233 @@
+// Composition of the simulated rig (rig_sim.hpp).
+#include "gonio/sim/rig_sim.hpp"
+
+#include <unistd.h>
+
+#include <filesystem>
+#include <map>
+#include <numbers>
+#include <stdexcept>
+
+namespace gonio::sim {
+namespace {
+
+constexpr double kDegree = std::numbers::pi / 180.0;
+
+SimAxisConfig axis_config(const protocol::AxisConfig& axis, const protocol::SimulatorConfig& sim,
+                          std::uint64_t seed) {
+  SimAxisConfig config;
+  config.name = axis.name;
+  config.unit = axis.unit;
+  config.steps_per_degree = axis.steps_per_radian * kDegree;
+  config.speed = axis.speed / kDegree;
+  config.acceleration = axis.acceleration / kDegree;
+  config.hard_min = axis.hard_limits.min / kDegree;
+  config.hard_max = axis.hard_limits.max / kDegree;
+  config.home_position = axis.home_position / kDegree;
+  config.backlash = axis.backlash / kDegree;
+  config.encoder_noise = sim.encoder_noise / kDegree;
+  config.following_error = sim.following_error / kDegree;
+  config.in_position_window = axis.in_position_window / kDegree;
+  config.initial_position = axis.home_position / kDegree;  // powered up parked at home
+  config.high_word_first = axis.word_order == protocol::WordOrder::high_first;
+  config.seed = seed;
+  return config;
+}
+
+SimDetectorConfig instrument_config(const protocol::DetectorConfig& detector,
+                                    const protocol::SimulatorConfig& sim, const char* serial) {
+  SimDetectorConfig config;
+  const std::string identity = detector.identity.empty() ? "GONIO,PD-300" : detector.identity;
+  config.identity = identity + "," + serial + ",0.1";
+  config.full_scale = detector.ranges;
+  config.gains = detector.gains;
+  config.range_settle = detector.range_settle;
+  config.dark_current = sim.dark_current;
+  config.read_noise = sim.read_noise;
+  config.relative_noise = sim.relative_noise;
+  config.shot_noise = sim.shot_noise;
+  return config;
+}
+
+// A serial endpoint the simulator may own as a symlink to its pty: absent or already a symlink,
+// in a folder that exists. A real device node is left alone.
+bool can_link(const std::string& path) {
+  std::error_code error;
+  const std::filesystem::path p(path);
+  if (!std::filesystem::is_directory(p.parent_path().empty() ? "." : p.parent_path(), error))
+    return false;
+  const auto status = std::filesystem::symlink_status(p, error);
+  return status.type() == std::filesystem::file_type::not_found ||
+         status.type() == std::filesystem::file_type::symlink;
+}
+
+}  // namespace
+
+RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
+    : rig_(std::move(rig)), options_(std::move(options)), clock_(options_.time_scale) {
+  if (!(options_.time_scale > 0)) throw std::invalid_argument("time scale must be positive");
+  served_ = rig_;
+  model_ = options_.model.value_or(rig_.simulator.model);
+  alpha_ = options_.alpha.value_or(rig_.simulator.alpha);
+  lit_from_ = options_.lit_from.value_or(rig_.simulator.lit_from.value_or(rig_.sample.lit_from));
+  const double eta = options_.eta.value_or(rig_.simulator.eta.value_or(rig_.sample.index));
+
+  if (!options_.faults_path.empty()) faults_ = FaultScript::load(options_.faults_path, options_.seed);
+  log_ = options_.command_log_path.empty() ? std::make_unique<CommandLog>()
+                                           : std::make_unique<CommandLog>(options_.command_log_path);
+
+  // Axes, then their servers: one TCP server per distinct endpoint, one pty per RTU axis.
+  std::map<std::string, std::vector<SimAxis*>> tcp_groups;
+  std::vector<std::string> tcp_order;
+  std::map<std::string, std::string> rtu_lines;  // device -> axis name
+  for (std::size_t i = 0; i < rig_.axes.size(); ++i) {
+    const protocol::AxisConfig& axis = rig_.axes[i];
+    axes_.push_back(std::make_unique<SimAxis>(axis_config(axis, rig_.simulator, options_.seed * 1000 + i + 1),
+                                              clock_, log_.get(), &faults_));
+    if (axis.driver == protocol::AxisDriver::modbus_tcp) {
+      if (!tcp_groups.count(axis.endpoint)) tcp_order.push_back(axis.endpoint);
+      tcp_groups[axis.endpoint].push_back(axes_.back().get());
+    } else if (const auto [it, fresh] = rtu_lines.emplace(axis.endpoint, axis.name); !fresh) {
+      throw std::invalid_argument("axes '" + it->second + "' and '" + axis.name + "' share the RTU line " +
+                                  axis.endpoint +
+                                  ": gonio-sim serves one slave per line (give each RTU axis its own device)");
+    }
+  }
+  ModbusServerOptions modbus_options;
+  modbus_options.rtu_baud = rig_.simulator.rtu_baud;
+  modbus_ = std::make_unique<ModbusServer>(clock_, &faults_, modbus_options);
+  modbus_tcp_ = nlohmann::json::array();
+  modbus_rtu_ = nlohmann::json::array();
+  for (const std::string& endpoint : tcp_order) {
+    const protocol::HostPort at = protocol::split_host_port(endpoint);
+    const int port = modbus_->add_tcp(tcp_groups[endpoint], at.host, at.port);
+    const std::string actual = at.host + ":" + std::to_string(port);
+    nlohmann::json units = nlohmann::json::array(), names = nlohmann::json::array();
+    for (SimAxis* axis : tcp_groups[endpoint]) {
+      units.push_back(axis->unit());
+      names.push_back(axis->name());
+    }
+    modbus_tcp_.push_back({{"endpoint", actual}, {"units", units}, {"axes", names}});
+    for (auto& axis : served_.axes)
+      if (axis.driver == protocol::AxisDriver::modbus_tcp && axis.endpoint == endpoint) axis.endpoint = actual;
+  }
+  for (std::size_t i = 0; i < rig_.axes.size(); ++i) {
+    if (rig_.axes[i].driver != protocol::AxisDriver::modbus_rtu) continue;
+    const std::string path = modbus_->add_rtu(*axes_[i], rig_.axes[i].baud);
+    modbus_rtu_.push_back({{"path", path}, {"unit", rig_.axes[i].unit}, {"axis", rig_.axes[i].name},
+                           {"baud", rig_.axes[i].baud}});
+    served_.axes[i].endpoint = path;
+  }
+
+  // Ground truth and the instruments that read it.
+  optics_ = std::make_unique<Optics>(
+      [&] {
+        OpticsConfig config = optics_from_rig(rig_, model_, alpha_, eta, faults_.source_drift_rate());
+        config.tolerance = options_.aperture_tolerance;
+        return config;
+      }());
+  detector_ = std::make_unique<SimDetector>(
+      instrument_config(rig_.detector, rig_.simulator, "SIM0001"), clock_, faults_,
+      [this] { return true_current(); }, nullptr, options_.seed * 7919 + 1);
+  detector_io_ = start_instrument(*detector_, rig_.detector);
+  served_.detector.endpoint =
+      rig_.detector.transport == protocol::DetectorTransport::serial ? detector_io_.pty_path
+                                                                     : detector_io_.tcp_endpoint;
+  if (rig_.monitor) {
+    const double ratio = rig_.monitor->ratio;
+    monitor_ = std::make_unique<SimDetector>(
+        instrument_config(rig_.monitor->instrument, rig_.simulator, "MON0001"), clock_, monitor_faults_,
+        [this, ratio] { return ratio * optics_->source_power(clock_.now()); }, nullptr,
+        options_.seed * 7919 + 2);
+    monitor_io_ = start_instrument(*monitor_, rig_.monitor->instrument);
+    served_.monitor->instrument.endpoint =
+        rig_.monitor->instrument.transport == protocol::DetectorTransport::serial ? monitor_io_.pty_path
+                                                                                  : monitor_io_.tcp_endpoint;
+  }
+}
+
+RigSim::Instrument RigSim::start_instrument(SimDetector& detector, const protocol::DetectorConfig& config) {
+  Instrument io;
+  // Served on TCP and on a pty whatever the rig names, so every driver transport can reach it.
+  std::string host = "127.0.0.1";
+  int port = 0;
+  if (config.transport == protocol::DetectorTransport::tcp) {
+    const protocol::HostPort at = protocol::split_host_port(config.endpoint);
+    host = at.host;
+    port = at.port;
+  }
+  io.tcp = std::make_unique<DetectorTcpServer>(detector);
+  io.tcp_endpoint = host + ":" + std::to_string(io.tcp->start(host, port));
+  io.pty = std::make_unique<DetectorPtyServer>(detector);
+  const bool link = config.transport == protocol::DetectorTransport::serial && can_link(config.endpoint);
+  io.pty_path = io.pty->start(link ? config.endpoint : "");
+  if (link) io.pty_path = config.endpoint;  // the stable name, kept pointing at the live pty
+  return io;
+}
+
+RigSim::~RigSim() { stop(); }
+
+void RigSim::stop() {
+  if (stopped_) return;
+  stopped_ = true;
+  for (Instrument* io : {&monitor_io_, &detector_io_}) {
+    if (io->pty) io->pty->stop();
+    if (io->tcp) io->tcp->stop();
+  }
+  if (modbus_) modbus_->stop();
+}
+
+analysis::AxisAngles RigSim::angles() const {
+  analysis::AxisAngles angles;
+  for (std::size_t i = 0; i < rig_.axes.size(); ++i) {
+    const double physical = axes_[i]->state().load * kDegree;
+    switch (rig_.axes[i].role) {
+      case protocol::AxisRole::sample_rotation: angles.sample = physical; break;
+      case protocol::AxisRole::detector_arm: angles.detector = physical; break;
+      case protocol::AxisRole::detector_elevation: angles.detector_elevation = physical; break;
+      case protocol::AxisRole::sample_azimuth: angles.sample_azimuth = physical; break;
+    }
+  }
+  return angles;
+}
+
+double RigSim::true_current() const { return optics_->photocurrent(angles(), clock_.now()); }
+
+SimAxis* RigSim::axis(protocol::AxisRole role) const {
+  for (std::size_t i = 0; i < rig_.axes.size(); ++i)
+    if (rig_.axes[i].role == role) return axes_[i].get();
+  return nullptr;
+}
+
+nlohmann::json RigSim::ready_json() const {
+  nlohmann::json j;
+  j["ready"] = true;
+  j["modbus_tcp"] = modbus_tcp_;
+  j["modbus_rtu"] = modbus_rtu_;
+  j["detector"] = {{"tcp", detector_io_.tcp_endpoint}, {"pty", detector_io_.pty_path},
+                   {"identity", detector_->config().identity}};
+  if (monitor_)
+    j["monitor"] = {{"tcp", monitor_io_.tcp_endpoint}, {"pty", monitor_io_.pty_path},
+                    {"identity", monitor_->config().identity}, {"ratio", rig_.monitor->ratio}};
+  j["sample"] = {{"model", protocol::to_string(model_)}, {"alpha", alpha_}, {"eta", eta()},
+                 {"lit_from", protocol::to_string(lit_from_)}};
+  j["source_power"] = optics_->config().source_power;
+  j["time_scale"] = clock_.time_scale();
+  j["seed"] = options_.seed;
+  j["pid"] = static_cast<long>(::getpid());
+  return j;
+}
+
+nlohmann::json RigSim::final_json() const {
+  const ModbusServerStats stats = modbus_->stats();
+  nlohmann::json j;
+  j["stopped"] = true;
+  j["rig_time"] = clock_.now();
+  j["modbus"] = {{"requests", stats.requests}, {"replies", stats.replies}, {"exceptions", stats.exceptions},
+                 {"faults", stats.faults}, {"connections", stats.connections}};
+  j["detector_queries"] = detector_->queries();
+  if (monitor_) j["monitor_queries"] = monitor_->queries();
+  return j;
+}
+
+}  // namespace gonio::sim

@@ -200,7 +200,7 @@ TEST(ModbusErrors, TransportErrorsMapToKinds) {
   }
 }
 
-TEST(RateLimitedLog, CollapsesRepeatsWithCount) {
+TEST(ModbusRateLimitedLog, CollapsesRepeatsWithCount) {
   using namespace std::chrono;
   steady_clock::time_point now{};
   std::vector<std::string> out;
@@ -226,7 +226,7 @@ TEST(RateLimitedLog, CollapsesRepeatsWithCount) {
   EXPECT_EQ(out[3], "unit 1 timed out (1 more in 10 s)");
 }
 
-TEST(Backlash, SameSideIsOneLeg) {
+TEST(ModbusBacklash, SameSideIsOneLeg) {
   auto p = ModbusAxis::plan_move(0, 5000, 20, +1, -185000, 185000);
   EXPECT_FALSE(p.take_up);
   EXPECT_EQ(p.target, 5000);
@@ -234,7 +234,7 @@ TEST(Backlash, SameSideIsOneLeg) {
   EXPECT_FALSE(p.take_up);
 }
 
-TEST(Backlash, OtherSideGoesPastFirst) {
+TEST(ModbusBacklash, OtherSideGoesPastFirst) {
   auto p = ModbusAxis::plan_move(5000, 0, 20, +1, -185000, 185000);
   ASSERT_TRUE(p.take_up);
   EXPECT_EQ(*p.take_up, -20);
@@ -244,7 +244,7 @@ TEST(Backlash, OtherSideGoesPastFirst) {
   EXPECT_EQ(*p.take_up, 5020);
 }
 
-TEST(Backlash, TakeUpIsClampedInsideSoftLimits) {
+TEST(ModbusBacklash, TakeUpIsClampedInsideSoftLimits) {
   auto p = ModbusAxis::plan_move(0, -184990, 20, +1, -185000, 185000);
   ASSERT_TRUE(p.take_up);
   EXPECT_EQ(*p.take_up, -185000);
@@ -256,11 +256,11 @@ TEST(Backlash, TakeUpIsClampedInsideSoftLimits) {
   EXPECT_EQ(*p.take_up, 185000);
 }
 
-TEST(Backlash, ZeroBacklashIsOneLeg) {
+TEST(ModbusBacklash, ZeroBacklashIsOneLeg) {
   EXPECT_FALSE(ModbusAxis::plan_move(5000, 0, 0, +1, -185000, 185000).take_up);
 }
 
-TEST(AxisSettingsCheck, NamesWhatIsWrong) {
+TEST(ModbusAxisSettings, NamesWhatIsWrong) {
   AxisSettings s;
   s.speed = 0.5;
   s.acceleration = 1.0;
@@ -283,7 +283,7 @@ TEST(AxisSettingsCheck, NamesWhatIsWrong) {
   EXPECT_NE(ModbusAxis::validate(bad, {}).find("in_position_window"), std::string::npos);
 }
 
-TEST(LinkStatsSnapshot, QuantilesFromBuckets) {
+TEST(ModbusLinkStats, QuantilesFromBuckets) {
   LinkStats s;
   s.latency[1] = 90;  // <= 100 us
   s.latency[5] = 10;  // <= 2000 us

@@ -45,7 +45,7 @@ std::int32_t read_i32(ModbusLink& link, int unit, std::uint16_t address) {
   return r.ok() ? decode_i32((*r)[0], (*r)[1], WordOrder::high_first) : 0;
 }
 
-class PymodbusServer : public ::testing::Test {
+class ModbusPymodbus : public ::testing::Test {
  protected:
   void SetUp() override {
     child_ = std::make_unique<gonio::test::ChildProcess>(
@@ -71,7 +71,7 @@ class PymodbusServer : public ::testing::Test {
 
 }  // namespace
 
-TEST_F(PymodbusServer, TwoUnitsOnOneLinkConfigureMovePollHomeStop) {
+TEST_F(ModbusPymodbus, TwoUnitsOnOneLinkConfigureMovePollHomeStop) {
   ModbusAxis sample(link_, 1), detector(link_, 2);
   ASSERT_TRUE(sample.configure(settings(30, 60)).ok());
   ASSERT_TRUE(detector.configure(settings(40, 80)).ok());
@@ -124,7 +124,7 @@ TEST_F(PymodbusServer, TwoUnitsOnOneLinkConfigureMovePollHomeStop) {
   EXPECT_EQ(stats.errors_of(ErrorKind::timeout), 0u);
 }
 
-TEST_F(PymodbusServer, PeerExceptionsMapToCodes) {
+TEST_F(ModbusPymodbus, PeerExceptionsMapToCodes) {
   // A write to the read-only STATUS register: exception 02.
   auto st = link_->write_register(1, 1, 7);
   ASSERT_FALSE(st.ok());

@@ -96,13 +96,13 @@ struct SimRig {
   std::unique_ptr<ModbusAxis> driver;
 };
 
-class SimModbus : public ::testing::TestWithParam<bool> {};
+class ModbusSim : public ::testing::TestWithParam<bool> {};
 
 constexpr std::int64_t kConfigureRequests = 5;  // SPEED, ACCEL, WINDOW writes; IDENT, FIRMWARE reads
 
 }  // namespace
 
-TEST_P(SimModbus, ConfigureHomeMoveWithBacklash) {
+TEST_P(ModbusSim, ConfigureHomeMoveWithBacklash) {
   SimRig rig(GetParam());
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   EXPECT_EQ(rig.driver->identity()->model, "GOAX-100");
@@ -123,7 +123,7 @@ TEST_P(SimModbus, ConfigureHomeMoveWithBacklash) {
   EXPECT_EQ(rig.link->stats().failures, 0u);
 }
 
-TEST_P(SimModbus, TimeoutBurstIsRetried) {
+TEST_P(ModbusSim, TimeoutBurstIsRetried) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_timeout, kConfigureRequests, 2)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   auto r = rig.driver->poll();
@@ -132,7 +132,7 @@ TEST_P(SimModbus, TimeoutBurstIsRetried) {
   EXPECT_EQ(rig.link->stats().retries, 2u);
 }
 
-TEST_P(SimModbus, CorruptReplyIsRetried) {
+TEST_P(ModbusSim, CorruptReplyIsRetried) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_crc, kConfigureRequests)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   auto r = rig.driver->poll();
@@ -143,7 +143,7 @@ TEST_P(SimModbus, CorruptReplyIsRetried) {
   EXPECT_EQ(rig.link->stats().retries, 1u);
 }
 
-TEST_P(SimModbus, ExceptionIsAnErrorWithItsCode) {
+TEST_P(ModbusSim, ExceptionIsAnErrorWithItsCode) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_exception, kConfigureRequests, 1, 4)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   auto r = rig.driver->poll();
@@ -154,7 +154,7 @@ TEST_P(SimModbus, ExceptionIsAnErrorWithItsCode) {
   EXPECT_TRUE(rig.driver->poll().ok());
 }
 
-TEST_P(SimModbus, DropIsReconnected) {
+TEST_P(ModbusSim, DropIsReconnected) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::modbus_drop, kConfigureRequests)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   auto r = rig.driver->poll();
@@ -167,7 +167,7 @@ TEST_P(SimModbus, DropIsReconnected) {
   }
 }
 
-TEST_P(SimModbus, RebootIsLostHoming) {
+TEST_P(ModbusSim, RebootIsLostHoming) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::axis_reboot, 0)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   ASSERT_TRUE(rig.driver->clear_faults().ok());
@@ -180,7 +180,7 @@ TEST_P(SimModbus, RebootIsLostHoming) {
   EXPECT_FALSE(rig.driver->move_in_progress());
 }
 
-TEST_P(SimModbus, StallStopsTheAxisAndIsReported) {
+TEST_P(ModbusSim, StallStopsTheAxisAndIsReported) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::axis_stall, 0)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   ASSERT_TRUE(rig.driver->clear_faults().ok());
@@ -195,7 +195,7 @@ TEST_P(SimModbus, StallStopsTheAxisAndIsReported) {
   EXPECT_EQ(st.error().kind, ErrorKind::device_fault);
 }
 
-TEST_P(SimModbus, LimitTripStopsTheAxisAndIsReported) {
+TEST_P(ModbusSim, LimitTripStopsTheAxisAndIsReported) {
   SimRig rig(GetParam(), {fault(sim::FaultKind::axis_limit, 0)});
   ASSERT_TRUE(rig.driver->configure(settings()).ok());
   ASSERT_TRUE(rig.driver->clear_faults().ok());
@@ -206,5 +206,5 @@ TEST_P(SimModbus, LimitTripStopsTheAxisAndIsReported) {
   EXPECT_FALSE(s.in_position);
 }
 
-INSTANTIATE_TEST_SUITE_P(TcpAndRtu, SimModbus, ::testing::Values(false, true),
+INSTANTIATE_TEST_SUITE_P(TcpAndRtu, ModbusSim, ::testing::Values(false, true),
                          [](const auto& info) { return info.param ? "rtu" : "tcp"; });

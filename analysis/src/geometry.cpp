@@ -93,6 +93,12 @@ std::variant<std::vector<AxisAngles>, std::string> all_axes_from_directions(
   }
   const Vec3d wi = normalize(dirs.wi), wo = normalize(dirs.wo);
   const RigLimits& lim = options.limits;
+  for (const auto& [l, name] : {std::pair{lim.sample, "sample"}, std::pair{lim.detector, "detector"},
+                                std::pair{lim.detector_elevation, "detector_elevation"},
+                                std::pair{lim.sample_azimuth, "sample_azimuth"}})
+    if (!std::isfinite(l.min) || !std::isfinite(l.max) || l.min > l.max)
+      return std::string("limits of axis ") + name + " " + limits_text(l) +
+             " are not a finite range with min <= max";
   std::vector<Base> bases;
 
   if (k == Kinematics::in_plane) {

@@ -297,6 +297,10 @@ TEST(GeometryRefusal, BadInputs) {
   EXPECT_NE(ga::validate(p)->find("theta_o"), std::string::npos);
   auto r = ga::resolve_point(Kinematics::out_of_plane, p);
   EXPECT_TRUE(std::holds_alternative<std::string>(r));
+  ga::InverseOptions o;
+  o.limits.detector = {1.0, -1.0};
+  const auto msg = refusal(Kinematics::in_plane, {{0, 0, 1}, {0, 0, -1}}, o);
+  EXPECT_NE(msg.find("limits of axis detector"), std::string::npos) << msg;
 }
 
 TEST(GeometryLimits, PreferTheSolutionInside) {

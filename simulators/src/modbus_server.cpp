@@ -1,0 +1,368 @@
+#include "gonio/sim/modbus_server.hpp"
+
+#include <arpa/inet.h>
+#include <fcntl.h>
+#include <modbus/modbus.h>
+#include <netinet/in.h>
+#include <netinet/tcp.h>
+#include <sys/select.h>
+#include <sys/socket.h>
+#include <termios.h>
+#include <unistd.h>
+
+#include <algorithm>
+#include <cerrno>
+#include <cstring>
+#include <stdexcept>
+
+namespace gonio::sim {
+namespace {
+
+constexpr int gateway_target_failed = 0x0B;  // Modbus exception: no device behind this unit id
+constexpr int poll_interval_us = 50000;      // how long a listener waits before checking stop
+
+std::string errno_text(const std::string& what) {
+  return what + ": " + std::strerror(errno);
+}
+
+// CRC-16/MODBUS (polynomial 0xA001 reflected, initial 0xFFFF), sent low byte first.
+std::uint16_t crc16(const std::uint8_t* data, std::size_t length) {
+  std::uint16_t crc = 0xFFFF;
+  for (std::size_t i = 0; i < length; ++i) {
+    crc = static_cast<std::uint16_t>(crc ^ data[i]);
+    for (int bit = 0; bit < 8; ++bit)
+      crc = (crc & 1u) ? static_cast<std::uint16_t>((crc >> 1) ^ 0xA001u)
+                       : static_cast<std::uint16_t>(crc >> 1);
+  }
+  return crc;
+}
+
+int word_at(const std::uint8_t* p) { return (p[0] << 8) | p[1]; }
+
+void put_word(std::vector<std::uint8_t>& out, int value) {
+  out.push_back(static_cast<std::uint8_t>((value >> 8) & 0xff));
+  out.push_back(static_cast<std::uint8_t>(value & 0xff));
+}
+
+bool write_all(int fd, const std::uint8_t* data, std::size_t length, bool socket) {
+  while (length > 0) {
+    const ssize_t n = socket ? ::send(fd, data, length, MSG_NOSIGNAL) : ::write(fd, data, length);
+    if (n < 0) {
+      if (errno == EINTR) continue;
+      return false;
+    }
+    data += n;
+    length -= static_cast<std::size_t>(n);
+  }
+  return true;
+}
+
+}  // namespace
+
+struct ModbusServer::Listener {
+  bool tcp = true;
+  modbus_t* ctx = nullptr;
+  int listen_fd = -1;
+  std::vector<int> clients;
+  int master_fd = -1, slave_fd = -1;  // rtu: the server end and a held-open client end
+  int baud = 0;
+  std::vector<SimAxis*> axes;
+  ModbusEndpoint endpoint;
+  std::thread thread;
+  std::atomic<std::uint64_t> requests{0}, replies{0}, exceptions{0}, faults{0}, connections{0};
+
+  ~Listener() {
+    for (int fd : clients) ::close(fd);
+    if (listen_fd >= 0) ::close(listen_fd);
+    if (master_fd >= 0) ::close(master_fd);
+    if (slave_fd >= 0) ::close(slave_fd);
+    if (ctx) modbus_free(ctx);  // the fds were closed above; libmodbus does not own them
+  }
+
+  SimAxis* axis_for(int unit) const {
+    for (SimAxis* axis : axes)
+      if (axis->unit() == unit) return axis;
+    return nullptr;
+  }
+};
+
+namespace {
+
+enum class Outcome { keep, close };
+
+// Decodes one request (libmodbus has checked its framing and CRC), runs it on the axis and
+// sends the reply, applying any scripted fault.
+Outcome handle_request(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript* faults,
+                       const ModbusServerOptions& options, int fd, const std::uint8_t* req,
+                       int length) {
+  const int header = l.tcp ? 7 : 1;  // MBAP header / slave address
+  const int checksum = l.tcp ? 0 : 2;
+  if (length < header + 1 + checksum) return Outcome::keep;
+  ++l.requests;
+  const int unit = req[header - 1];
+  const int function = req[header];
+  const std::uint8_t* pdu = req + header;
+  const int pdu_length = length - header - checksum;
+
+  std::vector<std::uint8_t> reply;  // the PDU: function code and data
+  auto exception = [&](int code) {
+    reply = {static_cast<std::uint8_t>(function | 0x80), static_cast<std::uint8_t>(code)};
+  };
+
+  SimAxis* axis = l.axis_for(unit);
+  const bool broadcast = !l.tcp && unit == 0;  // RTU broadcast: act, never reply
+  if (broadcast && !l.axes.empty()) axis = l.axes.front();
+  bool corrupt = false;
+  if (!axis) {
+    exception(gateway_target_failed);
+  } else {
+    std::optional<Fault> fault;
+    if (faults && !broadcast) fault = faults->on_event(FaultSite::modbus, unit);
+    if (fault) ++l.faults;
+    if (fault && fault->kind == FaultKind::modbus_timeout) return Outcome::keep;
+    if (fault && fault->kind == FaultKind::modbus_drop) return l.tcp ? Outcome::close : Outcome::keep;
+    if (fault && fault->kind == FaultKind::modbus_exception) {
+      exception(fault->code);
+    } else {
+      corrupt = fault && fault->kind == FaultKind::modbus_crc;
+      if (function == 0x03 && pdu_length == 5) {
+        const int address = word_at(pdu + 1), count = word_at(pdu + 3);
+        std::uint16_t values[125];
+        if (count < 1 || count > 125) {
+          exception(modbus_exception::illegal_value);
+        } else if (const int code = axis->read_registers(address, count, values); code != 0) {
+          exception(code);
+        } else {
+          reply = {0x03, static_cast<std::uint8_t>(2 * count)};
+          for (int i = 0; i < count; ++i) put_word(reply, values[i]);
+        }
+      } else if (function == 0x06 && pdu_length == 5) {
+        const int address = word_at(pdu + 1);
+        const auto value = static_cast<std::uint16_t>(word_at(pdu + 3));
+        if (const int code = axis->write_registers(address, 1, &value); code != 0) {
+          exception(code);
+        } else {
+          reply.assign(pdu, pdu + 5);  // echo of address and value
+        }
+      } else if (function == 0x10 && pdu_length >= 6) {
+        const int address = word_at(pdu + 1), count = word_at(pdu + 3), bytes = pdu[5];
+        std::uint16_t values[123];
+        if (count < 1 || count > 123 || bytes != 2 * count || pdu_length != 6 + bytes) {
+          exception(modbus_exception::illegal_value);
+        } else {
+          for (int i = 0; i < count; ++i) values[i] = static_cast<std::uint16_t>(word_at(pdu + 6 + 2 * i));
+          if (const int code = axis->write_registers(address, count, values); code != 0) {
+            exception(code);
+          } else {
+            reply.assign(pdu, pdu + 5);  // function, address, count
+          }
+        }
+      } else {
+        exception(modbus_exception::illegal_function);
+      }
+    }
+  }
+  if (broadcast) return Outcome::keep;
+  if (reply[0] & 0x80) ++l.exceptions; else ++l.replies;
+
+  std::vector<std::uint8_t> frame;
+  if (l.tcp) {
+    // MBAP: transaction id echoed (garbled on a crc fault), protocol 0, length, unit.
+    const int transaction = word_at(req) ^ (corrupt ? 0x5a5a : 0);
+    put_word(frame, transaction);
+    put_word(frame, 0);
+    put_word(frame, static_cast<int>(reply.size()) + 1);
+    frame.push_back(static_cast<std::uint8_t>(unit));
+    frame.insert(frame.end(), reply.begin(), reply.end());
+    clock.sleep_for(options.tcp_latency);
+  } else {
+    frame.push_back(static_cast<std::uint8_t>(unit));
+    frame.insert(frame.end(), reply.begin(), reply.end());
+    std::uint16_t crc = crc16(frame.data(), frame.size());
+    if (corrupt) crc = static_cast<std::uint16_t>(crc ^ 0xFFFF);
+    frame.push_back(static_cast<std::uint8_t>(crc & 0xff));
+    frame.push_back(static_cast<std::uint8_t>(crc >> 8));
+    // The line time of request and reply, 10 bits a byte (8N1), plus a 3.5-character gap each.
+    const double characters = static_cast<double>(length) + static_cast<double>(frame.size()) + 7.0;
+    clock.sleep_for(characters * 10.0 / l.baud);
+  }
+  if (!write_all(fd, frame.data(), frame.size(), l.tcp)) return Outcome::close;
+  return Outcome::keep;
+}
+
+void serve_tcp(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript* faults,
+               const ModbusServerOptions& options, const std::atomic<bool>& stopping) {
+  std::uint8_t request[MODBUS_TCP_MAX_ADU_LENGTH];
+  while (!stopping.load()) {
+    fd_set readable;
+    FD_ZERO(&readable);
+    FD_SET(l.listen_fd, &readable);
+    int highest = l.listen_fd;
+    for (int fd : l.clients) {
+      FD_SET(fd, &readable);
+      highest = std::max(highest, fd);
+    }
+    timeval timeout{0, poll_interval_us};
+    const int ready = ::select(highest + 1, &readable, nullptr, nullptr, &timeout);
+    if (ready <= 0) continue;  // timeout (check stop) or EINTR
+    if (FD_ISSET(l.listen_fd, &readable)) {
+      const int fd = ::accept4(l.listen_fd, nullptr, nullptr, SOCK_CLOEXEC);
+      if (fd >= 0) {
+        const int one = 1;
+        ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &one, sizeof one);
+        l.clients.push_back(fd);
+        ++l.connections;
+      }
+    }
+    std::vector<int> closed;
+    for (int fd : l.clients) {
+      if (!FD_ISSET(fd, &readable)) continue;
+      modbus_set_socket(l.ctx, fd);
+      const int length = modbus_receive(l.ctx, request);
+      // -1: the peer closed, a broken frame or a stalled partial frame: the connection is done.
+      if (length < 0 ||
+          handle_request(l, clock, faults, options, fd, request, length) == Outcome::close)
+        closed.push_back(fd);
+    }
+    for (int fd : closed) {
+      ::close(fd);
+      l.clients.erase(std::find(l.clients.begin(), l.clients.end(), fd));
+    }
+  }
+}
+
+void serve_rtu(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript* faults,
+               const ModbusServerOptions& options, const std::atomic<bool>& stopping) {
+  std::uint8_t request[MODBUS_RTU_MAX_ADU_LENGTH];
+  while (!stopping.load()) {
+    const int length = modbus_receive(l.ctx, request);
+    // -1 with ETIMEDOUT: the indication timeout (check stop); EMBBADCRC: libmodbus dropped a
+    // corrupt frame; 0: a frame for another slave id. All keep the line open.
+    if (length > 0) handle_request(l, clock, faults, options, l.master_fd, request, length);
+  }
+}
+
+}  // namespace
+
+ModbusServer::ModbusServer(const VirtualClock& clock, FaultScript* faults,
+                           ModbusServerOptions options)
+    : clock_(clock), faults_(faults), options_(options) {}
+
+ModbusServer::~ModbusServer() { stop(); }
+
+int ModbusServer::add_tcp(const std::vector<SimAxis*>& axes, const std::string& host, int port) {
+  if (stopping_.load()) throw std::runtime_error("Modbus server is stopped");
+  if (axes.empty()) throw std::runtime_error("Modbus TCP listener needs at least one axis");
+  for (std::size_t i = 0; i < axes.size(); ++i)
+    for (std::size_t j = i + 1; j < axes.size(); ++j)
+      if (axes[i]->unit() == axes[j]->unit())
+        throw std::runtime_error("axes " + axes[i]->name() + " and " + axes[j]->name() +
+                                 " share unit id " + std::to_string(axes[i]->unit()) +
+                                 " on one Modbus TCP listener: give each axis its own unit");
+  auto listener = std::make_unique<Listener>();
+  listener->tcp = true;
+  listener->axes = axes;
+  listener->ctx = modbus_new_tcp(host.c_str(), port);
+  if (!listener->ctx) throw std::runtime_error(errno_text("modbus_new_tcp " + host));
+  listener->listen_fd = modbus_tcp_listen(listener->ctx, 16);
+  if (listener->listen_fd < 0)
+    throw std::runtime_error("cannot listen for Modbus TCP on " + host + ":" +
+                             std::to_string(port) + ": " + modbus_strerror(errno) +
+                             " (is the port in use? port 0 picks a free one)");
+  ::fcntl(listener->listen_fd, F_SETFD, FD_CLOEXEC);
+  sockaddr_in bound{};
+  socklen_t size = sizeof bound;
+  if (::getsockname(listener->listen_fd, reinterpret_cast<sockaddr*>(&bound), &size) != 0)
+    throw std::runtime_error(errno_text("getsockname"));
+  const int bound_port = ntohs(bound.sin_port);
+  // A client that sends half a frame must not hold the listener: give up on it after 0.5 s.
+  modbus_set_indication_timeout(listener->ctx, 0, 500000);
+  modbus_set_byte_timeout(listener->ctx, 0, 500000);
+  listener->endpoint.kind = "modbus-tcp";
+  listener->endpoint.address = host + ":" + std::to_string(bound_port);
+  listener->endpoint.port = bound_port;
+  for (SimAxis* axis : axes) listener->endpoint.units.push_back(axis->unit());
+  Listener& l = *listener;
+  l.thread = std::thread([this, &l] { serve_tcp(l, clock_, faults_, options_, stopping_); });
+  std::lock_guard lock(mutex_);
+  listeners_.push_back(std::move(listener));
+  return bound_port;
+}
+
+std::string ModbusServer::add_rtu(SimAxis& axis, int baud) {
+  if (stopping_.load()) throw std::runtime_error("Modbus server is stopped");
+  if (baud <= 0) baud = options_.rtu_baud;
+  if (baud <= 0) throw std::runtime_error("RTU baud must be > 0");
+  auto listener = std::make_unique<Listener>();
+  listener->tcp = false;
+  listener->baud = baud;
+  listener->axes = {&axis};
+  listener->master_fd = ::posix_openpt(O_RDWR | O_NOCTTY | O_CLOEXEC);
+  if (listener->master_fd < 0) throw std::runtime_error(errno_text("posix_openpt"));
+  char name[128];
+  if (::grantpt(listener->master_fd) != 0 || ::unlockpt(listener->master_fd) != 0 ||
+      ::ptsname_r(listener->master_fd, name, sizeof name) != 0)
+    throw std::runtime_error(errno_text("pty setup"));
+  // Hold the client end open: with no slave open, reads on the master fail with EIO; and raw
+  // mode, so no echo or line editing touches the frames.
+  listener->slave_fd = ::open(name, O_RDWR | O_NOCTTY | O_CLOEXEC);
+  if (listener->slave_fd < 0) throw std::runtime_error(errno_text(std::string("open ") + name));
+  termios tio{};
+  if (::tcgetattr(listener->slave_fd, &tio) == 0) {
+    ::cfmakeraw(&tio);
+    ::tcsetattr(listener->slave_fd, TCSANOW, &tio);
+  }
+  if (::tcgetattr(listener->master_fd, &tio) == 0) {
+    ::cfmakeraw(&tio);
+    ::tcsetattr(listener->master_fd, TCSANOW, &tio);
+  }
+  listener->ctx = modbus_new_rtu(name, baud, 'N', 8, 1);
+  if (!listener->ctx) throw std::runtime_error(errno_text("modbus_new_rtu"));
+  // libmodbus frames on the master end of the pty; the device path is only what clients open.
+  modbus_set_socket(listener->ctx, listener->master_fd);
+  modbus_set_slave(listener->ctx, axis.unit());
+  modbus_set_indication_timeout(listener->ctx, 0, poll_interval_us);
+  listener->endpoint.kind = "modbus-rtu";
+  listener->endpoint.address = name;
+  listener->endpoint.baud = baud;
+  listener->endpoint.units = {axis.unit()};
+  Listener& l = *listener;
+  l.thread = std::thread([this, &l] { serve_rtu(l, clock_, faults_, options_, stopping_); });
+  std::lock_guard lock(mutex_);
+  listeners_.push_back(std::move(listener));
+  return name;
+}
+
+void ModbusServer::stop() {
+  stopping_.store(true);
+  std::vector<std::unique_ptr<Listener>> listeners;
+  {
+    std::lock_guard lock(mutex_);
+    listeners.swap(listeners_);
+  }
+  for (auto& listener : listeners)
+    if (listener->thread.joinable()) listener->thread.join();
+  // Listener destructors close every socket and pty.
+}
+
+std::vector<ModbusEndpoint> ModbusServer::endpoints() const {
+  std::lock_guard lock(mutex_);
+  std::vector<ModbusEndpoint> out;
+  for (const auto& listener : listeners_) out.push_back(listener->endpoint);
+  return out;
+}
+
+ModbusServerStats ModbusServer::stats() const {
+  std::lock_guard lock(mutex_);
+  ModbusServerStats out;
+  for (const auto& l : listeners_) {
+    out.requests += l->requests;
+    out.replies += l->replies;
+    out.exceptions += l->exceptions;
+    out.faults += l->faults;
+    out.connections += l->connections;
+  }
+  return out;
+}
+
+}  // namespace gonio::sim

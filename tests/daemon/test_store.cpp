@@ -156,7 +156,7 @@ TEST_F(StoreTest, KillNineNeverSplitsASampleFromItsCursor) {
     id = store.create_run(plan(kPoints));
   }
   std::mt19937 rng(2026);
-  std::uniform_int_distribution<int> delay_us(0, 20000);
+  std::uniform_int_distribution<int> commits_before_kill(1, 60);
   std::int64_t previous = 0;
   int rounds_with_progress = 0;
   for (int round = 0; round < 8; ++round) {
@@ -173,15 +173,19 @@ TEST_F(StoreTest, KillNineNeverSplitsASampleFromItsCursor) {
       while (next < kPoints) {
         store.commit_sample(sample(id, next), next + 1);
         ++next;
+        // Tell the parent one more commit is done (it kills us after a random number of them).
+        if (::write(ready[1], &byte, 1) != 1) ::_exit(4);
       }
       ::_exit(0);
     }
     ::close(ready[1]);
     char byte = 0;
     ASSERT_EQ(::read(ready[0], &byte, 1), 1);  // the child has opened the store
-    ::close(ready[0]);
-    ::usleep(static_cast<useconds_t>(delay_us(rng)));  // the moment of the kill, not a readiness wait
+    // Let it commit a random number of samples, then kill it wherever it is in the next one.
+    const int commits = commits_before_kill(rng);
+    for (int k = 0; k < commits; ++k) ASSERT_EQ(::read(ready[0], &byte, 1), 1);
     ::kill(child, SIGKILL);
+    ::close(ready[0]);
     int status = 0;
     ::waitpid(child, &status, 0);
 
@@ -194,7 +198,7 @@ TEST_F(StoreTest, KillNineNeverSplitsASampleFromItsCursor) {
     if (run->cursor > previous) ++rounds_with_progress;
     previous = run->cursor;
   }
-  // The kills landed mid-stream: the writer made progress and never finished.
-  EXPECT_GE(rounds_with_progress, 4);
+  // The kills landed mid-stream: the writer made progress every round and never finished.
+  EXPECT_EQ(rounds_with_progress, 8);
   EXPECT_LT(previous, kPoints);
 }

@@ -3,6 +3,7 @@
 #include <sqlite3.h>
 
 #include <array>
+#include <mutex>
 #include <string_view>
 
 namespace gonio::daemon {
@@ -97,6 +98,9 @@ CREATE TABLE fits (
 
 struct Store::Impl {
   sqlite3* db = nullptr;
+  // One connection shared by the engine and the API threads: a transaction must not interleave
+  // with another thread's statements, so every public method holds this.
+  mutable std::mutex mutex;
 
   [[noreturn]] void fail(const std::string& what, int code) const {
     throw StoreError(what, sqlite3_extended_errcode(db) ? sqlite3_extended_errcode(db) : code,
@@ -232,9 +236,15 @@ Store::~Store() {
   if (impl_ && impl_->db) sqlite3_close_v2(impl_->db);
 }
 
-int Store::schema_version() const { return impl_->user_version(); }
+
+
+int Store::schema_version() const {
+  std::lock_guard lock(impl_->mutex);
+  return impl_->user_version();
+}
 
 std::int64_t Store::create_run(const NewRun& run) {
+  std::lock_guard lock(impl_->mutex);
   Impl::Transaction tx(*impl_);
   {
     Impl::Statement s(*impl_,
@@ -295,6 +305,7 @@ RunRecord read_run(const S& s) {
 }  // namespace
 
 std::optional<RunRecord> Store::run(std::int64_t id) const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_, std::string(kRunColumns) + " WHERE r.id = ?");
   s.bind(1, id);
   if (!s.step("read run")) return std::nullopt;
@@ -302,6 +313,7 @@ std::optional<RunRecord> Store::run(std::int64_t id) const {
 }
 
 std::vector<RunRecord> Store::runs() const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_, std::string(kRunColumns) + " ORDER BY r.id");
   std::vector<RunRecord> out;
   while (s.step("list runs")) out.push_back(read_run(s));
@@ -309,6 +321,7 @@ std::vector<RunRecord> Store::runs() const {
 }
 
 std::vector<PlannedPoint> Store::planned_points(std::int64_t run_id) const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "SELECT idx, theta_i, theta_o, phi_o, lit_from, side, axes_json, masked, "
                     "mask_reason FROM planned_points WHERE run_id = ? ORDER BY idx");
@@ -331,6 +344,7 @@ std::vector<PlannedPoint> Store::planned_points(std::int64_t run_id) const {
 }
 
 void Store::set_state(std::int64_t run_id, RunState state, const std::string& reason) {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "UPDATE runs SET state = ?, reason = ?, "
                     "updated_at = strftime('%Y-%m-%dT%H:%M:%fZ','now') WHERE id = ?");
@@ -341,6 +355,7 @@ void Store::set_state(std::int64_t run_id, RunState state, const std::string& re
 }
 
 void Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor) {
+  std::lock_guard lock(impl_->mutex);
   Impl::Transaction tx(*impl_);
   {
     Impl::Statement s(*impl_,
@@ -366,6 +381,7 @@ void Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor) {
 }
 
 std::vector<SampleRecord> Store::samples(std::int64_t run_id) const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "SELECT run_id, point_idx, rig_time, raw_signal, raw_std, repeats, range, "
                     "gain, dark_id, reference_id, bsdf, bsdf_sigma, cos_corrected, readback_json, "
@@ -399,6 +415,7 @@ std::vector<SampleRecord> Store::samples(std::int64_t run_id) const {
 }
 
 std::int64_t Store::add_reference(const ReferenceRecord& r) {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "INSERT INTO readings (run_id, kind, rig_time, signal, signal_std, range, gain) "
                     "VALUES (?,?,?,?,?,?,?)");
@@ -409,6 +426,7 @@ std::int64_t Store::add_reference(const ReferenceRecord& r) {
 }
 
 std::vector<ReferenceRecord> Store::references(std::int64_t run_id) const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "SELECT id, run_id, kind, rig_time, signal, signal_std, range, gain, taken_at "
                     "FROM readings WHERE run_id = ? ORDER BY id");
@@ -431,6 +449,7 @@ std::vector<ReferenceRecord> Store::references(std::int64_t run_id) const {
 }
 
 std::int64_t Store::append_event(const EventRecord& e) {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_, "INSERT INTO events (run_id, kind, message, data_json) VALUES (?,?,?,?)");
   s.bind(1, e.run_id).bind(2, e.kind).bind(3, e.message).bind(4, e.data_json.empty() ? std::string("{}") : e.data_json);
   s.step("append event");
@@ -438,6 +457,7 @@ std::int64_t Store::append_event(const EventRecord& e) {
 }
 
 std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_id) const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "SELECT id, run_id, at, kind, message, data_json FROM events "
                     "WHERE run_id = ? AND id > ? ORDER BY id");
@@ -457,6 +477,7 @@ std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_i
 }
 
 std::int64_t Store::add_fit(const FitRecord& f) {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_, "INSERT INTO fits (run_id, settings_json, result_json) VALUES (?,?,?)");
   s.bind(1, f.run_id).bind(2, f.settings_json).bind(3, f.result_json);
   s.step("store fit");
@@ -464,6 +485,7 @@ std::int64_t Store::add_fit(const FitRecord& f) {
 }
 
 std::vector<FitRecord> Store::fits(std::int64_t run_id) const {
+  std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "SELECT id, run_id, created_at, settings_json, result_json FROM fits "
                     "WHERE run_id = ? ORDER BY id");

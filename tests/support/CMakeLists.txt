@@ -8,3 +8,12 @@ target_link_libraries(gonio_pty_shim PRIVATE ${CMAKE_DL_LIBS} gonio_warnings)
 add_library(gonio_test_support STATIC run_command.cpp)
 target_include_directories(gonio_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(gonio_test_support PRIVATE gonio_warnings)
+
+# gonio_test_usbtmc: a simulated USBTMC detector for tests run under umockdev-wrapper
+# (usbtmc_device.hpp). Only when umockdev's development files are installed.
+if(TARGET PkgConfig::UMOCKDEV)
+  add_library(gonio_test_usbtmc STATIC usbtmc_device.cpp)
+  target_include_directories(gonio_test_usbtmc PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+  target_link_libraries(gonio_test_usbtmc PUBLIC gonio_sim PkgConfig::UMOCKDEV
+    PRIVATE gonio_warnings)
+endif()

@@ -10,3 +10,15 @@ target_link_libraries(detector_serial_test PRIVATE gonio_drivers gonio_sim GTest
 add_dependencies(detector_serial_test gonio_pty_shim)
 gtest_discover_tests(detector_serial_test DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "LD_PRELOAD=$<TARGET_FILE:gonio_pty_shim>")
+
+# USBTMC through libusb against a umockdev-emulated device: the test process is both the libusb
+# client and (on umockdev's handler thread) the device; it must run under umockdev-wrapper, for
+# discovery too, so the wrapper is the test's emulator.
+find_program(UMOCKDEV_WRAPPER umockdev-wrapper)
+if(TARGET gonio_test_usbtmc AND UMOCKDEV_WRAPPER)
+  add_executable(detector_usbtmc_test test_usbtmc.cpp)
+  target_link_libraries(detector_usbtmc_test PRIVATE gonio_drivers gonio_sim gonio_test_usbtmc
+    GTest::gtest_main gonio_warnings)
+  set_target_properties(detector_usbtmc_test PROPERTIES CROSSCOMPILING_EMULATOR ${UMOCKDEV_WRAPPER})
+  gtest_discover_tests(detector_usbtmc_test DISCOVERY_TIMEOUT 60)
+endif()

@@ -157,7 +157,7 @@ TYPED_TEST_P(DetectorWire, GarbledReplyIsAProtocolErrorAndTheNextReadWorks) {
   EXPECT_NEAR(good->value, 1e-7, 1e-10);
 }
 
-TYPED_TEST_P(DetectorWire, TruncatedReplyTimesOutAndStaleBytesAreDropped) {
+TYPED_TEST_P(DetectorWire, TruncatedReplyIsAnErrorAndStaleBytesAreDropped) {
   Fault fault;
   fault.kind = FaultKind::detector_truncate;
   fault.after = setup_queries;
@@ -165,7 +165,10 @@ TYPED_TEST_P(DetectorWire, TruncatedReplyTimesOutAndStaleBytesAreDropped) {
   this->set_up_driver();
   auto bad = this->detector_->read();
   ASSERT_FALSE(bad.ok());
-  EXPECT_EQ(bad.error().kind, ErrorKind::timeout) << bad.error().describe();
+  // A byte stream waits for the missing terminator (timeout); a USBTMC message ends (EOM)
+  // without it (protocol). Both name the truncation.
+  EXPECT_TRUE(bad.error().kind == ErrorKind::timeout || bad.error().kind == ErrorKind::protocol)
+      << bad.error().describe();
   EXPECT_NE(bad.error().message.find("truncated"), std::string::npos) << bad.error().message;
   auto good = this->detector_->read();
   ASSERT_TRUE(good.ok()) << good.error().describe();
@@ -225,7 +228,7 @@ REGISTER_TYPED_TEST_SUITE_P(DetectorWire, ConfigureIdentifiesAndReadsTheRangeTab
                             AboveFullScaleReportsOverloadClipped,
                             AutoRangeSettlesOnTheMostSensitiveRangeThatFits,
                             GarbledReplyIsAProtocolErrorAndTheNextReadWorks,
-                            TruncatedReplyTimesOutAndStaleBytesAreDropped,
+                            TruncatedReplyIsAnErrorAndStaleBytesAreDropped,
                             SaturationFaultSetsTheOverloadFlag,
                             DisconnectIsReportedAndTheDriverReconnects);
 

@@ -242,6 +242,22 @@ TEST(GeometryRoundTrip, MeasurementPoints) {
             }
 }
 
+TEST(GeometryLimits, ExampleRigReachesTheWholePlaneOfIncidence) {
+  // With the rig file's soft limits every in-plane point, either side lit, either lobe, has a pose.
+  const auto lim = rig_file_limits();
+  for (auto lit : {ga::Medium::air, ga::Medium::glass})
+    for (auto lobe : {ga::Lobe::reflection, ga::Lobe::transmission})
+      for (double ti = -90; ti <= 90; ti += 0.5)
+        for (double to = -90; to <= 90; to += 0.5) {
+          const ga::MeasurementPoint p{deg_to_rad(ti), lit, deg_to_rad(to), lobe};
+          const auto r = ga::resolve_point(Kinematics::in_plane, p, {lim, {}, 1e-9});
+          ASSERT_TRUE(std::holds_alternative<ga::PointGeometry>(r)) << std::get<std::string>(r);
+          const auto& g = std::get<ga::PointGeometry>(r);
+          EXPECT_TRUE(lim.sample.contains(g.axes.sample));
+          EXPECT_TRUE(lim.detector.contains(g.axes.detector));
+        }
+}
+
 TEST(GeometryRefusal, InPlaneNotCoplanar) {
   const Directions d{{-0.5, 0, std::sqrt(0.75)}, ga::spherical_direction(deg_to_rad(30), deg_to_rad(20))};
   const auto msg = refusal(Kinematics::in_plane, d);

@@ -5,6 +5,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <limits>
 #include <random>
 #include <string>
 #include <vector>
@@ -145,7 +146,7 @@ TEST(ReductionInverse, ReduceOfExpectedSignalIsTheBsdf) {
               in.scatter.signal = ga::expected_signal(f, in);
               const auto r = reduce_ok(in);
               // Exact up to rounding: a handful of ulps through (R4) and back through (R1).
-              EXPECT_NEAR(r.bsdf, f, 8 * std::numeric_limits<double>::epsilon() * f) << f;
+              EXPECT_NEAR(r.bsdf, f, 4 * std::numeric_limits<double>::epsilon() * f) << f;
               // With a dark, S - D cancels: the error grows as D / (S - D) ulps.
               in.scatter.dark = 2e-12;
               in.scatter.signal = ga::expected_signal(f, in);

@@ -20,6 +20,8 @@
 //   leaving through the curved face; by the same optics a beam entering through it is compressed
 //   onto (n_0/n_h)^2 of the area, raising the irradiance by (n_h/n_0)^2. Hence
 //   air/reflection 1, air/transmission (n_0/n_h)^2, glass/transmission (n_h/n_0)^2, glass/reflection 1.
+//   (Paraxial model. (R1) keeps physics.md's cos theta_s in both modes; a field-limited detector's
+//   footprint factor, which would trade it for cos theta_i, is not modelled.)
 // C: the stored BTDF's side convention. (R1) with C = 1 is the radiometric f(wi, wo) of wi's side
 //   ("incident": what microfacet.hpp's bsdf(wi, wo) returns with eta_i of wi's medium). The
 //   "transmitted" convention stores f(wo, wi) = f(wi, wo) (eta_i / eta_o)^2 (reciprocity,

@@ -46,69 +46,96 @@ void scale(Estimate& e, double s) {
   for (Node& n : e.nodes) n.weight *= s;
 }
 
+// A Gauss-Kronrod pair on [-1, 1]: positive Kronrod abscissae, descending, the last one 0;
+// Kronrod weights; weights of the embedded Gauss rule, whose abscissae are the odd-indexed ones.
+struct KronrodRule {
+  std::array<double, 8> x;
+  std::array<double, 8> wk;
+  std::array<double, 4> wg;
+  std::size_t size;  // abscissae in use
+};
+
+// G7/K15 (exact to degree 23; QUADPACK's qk15). A G3/K7 pair for loose tolerances was tried
+// and measured worse: it needs more panels wherever the integrand is not a low polynomial.
+constexpr KronrodRule kK15 = {
+    {0.991455371120812639206854697526329, 0.949107912342758524526189684047851,
+     0.864864423359769072789712788640926, 0.741531185599394439863864773280788,
+     0.586087235467691130294144845693013, 0.405845151377397166906606412076961,
+     0.207784955007898467600689403773245, 0.0},
+    {0.022935322010529224963732008058970, 0.063092092629978553290700663189204,
+     0.104790010322250183839876322541518, 0.140653259715525918745189590510238,
+     0.169004726639267902826583426598550, 0.190350578064785409913256402421014,
+     0.204432940075298892414161999234649, 0.209482141084727828012999174891714},
+    {0.129484966168869693270611432679082, 0.279705391489276667901467771423780,
+     0.381830050505118944950369775488975, 0.417959183673469387755102040816327},
+    8};
+
+// The evaluations allowed and used, and the rule every panel uses.
 struct Budget {
   long limit;
-  long used = 0;
+  long used;
+  const KronrodRule& rule;
   bool exhausted() const { return used >= limit; }
 };
 
-// Gauss-Kronrod 15-point abscissae on [-1, 1] (descending, last is 0), Kronrod weights, and the
-// weights of the embedded 7-point Gauss rule at abscissae 1, 3, 5 and 7 (QUADPACK qk15).
-constexpr std::array<double, 8> kXk = {0.991455371120812639206854697526329,
-                                       0.949107912342758524526189684047851,
-                                       0.864864423359769072789712788640926,
-                                       0.741531185599394439863864773280788,
-                                       0.586087235467691130294144845693013,
-                                       0.405845151377397166906606412076961,
-                                       0.207784955007898467600689403773245,
-                                       0.0};
-constexpr std::array<double, 8> kWk = {0.022935322010529224963732008058970,
-                                       0.063092092629978553290700663189204,
-                                       0.104790010322250183839876322541518,
-                                       0.140653259715525918745189590510238,
-                                       0.169004726639267902826583426598550,
-                                       0.190350578064785409913256402421014,
-                                       0.204432940075298892414161999234649,
-                                       0.209482141084727828012999174891714};
-constexpr std::array<double, 4> kWg = {0.129484966168869693270611432679082,
-                                       0.279705391489276667901467771423780,
-                                       0.381830050505118944950369775488975,
-                                       0.417959183673469387755102040816327};
-
-// K15 on [a, b]. own_error = |K15 - G7|; the returned error adds the inner integrals' errors.
+// The Kronrod sum on [a, b]. own_error is the panel's quadrature error, |K - G| scaled as
+// QUADPACK does (resasc min(1, (200 |K - G| / resasc)^1.5), resasc = int |f - mean|): |K - G|
+// alone is the error of the Gauss rule, far above that of the Kronrod rule actually used. The
+// returned error adds the inner integrals' propagated errors.
 template <class G>
-Estimate gauss_kronrod(G& g, double a, double b, bool record, double& own_error) {
+Estimate gauss_kronrod(G& g, const KronrodRule& rule, double a, double b, bool record,
+                       double& own_error) {
   const double half = 0.5 * (b - a), center = 0.5 * (a + b);
+  const std::size_t last = rule.size - 1;  // the centre abscissa
+  std::array<double, 15> values{};
+  std::array<double, 15> weights{};
   double kronrod = 0, gauss = 0, propagated = 0;
+  std::size_t count = 0;
   Estimate out;
   const auto take = [&](double x, double wk, double wg) {
     Estimate e = g(x);
     kronrod += wk * e.value;
     gauss += wg * e.value;
     propagated += wk * e.error;
+    values[count] = e.value;
+    weights[count++] = wk;
     if (record)
       for (Node& n : e.nodes) {
         n.weight *= wk * half;
         out.nodes.push_back(n);
       }
   };
-  for (std::size_t j = 0; j < 7; ++j) {
-    const double wg = (j % 2 == 1) ? kWg[j / 2] : 0.0;
-    take(center - half * kXk[j], kWk[j], wg);
-    take(center + half * kXk[j], kWk[j], wg);
+  for (std::size_t j = 0; j < last; ++j) {
+    const double wg = (j % 2 == 1) ? rule.wg[j / 2] : 0.0;
+    take(center - half * rule.x[j], rule.wk[j], wg);
+    take(center + half * rule.x[j], rule.wk[j], wg);
   }
-  take(center, kWk[7], kWg[3]);
+  take(center, rule.wk[last], rule.wg[last / 2]);
+  const double mean = 0.5 * kronrod;
+  double resasc = 0, resabs = 0;
+  for (std::size_t k = 0; k < count; ++k) {
+    resasc += weights[k] * std::abs(values[k] - mean);
+    resabs += weights[k] * std::abs(values[k]);
+  }
+  const double scale_half = std::abs(half);
+  double err = std::abs((kronrod - gauss) * half);
+  resasc *= scale_half;
+  resabs *= scale_half;
+  if (resasc > 0.0 && err > 0.0) err = resasc * std::min(1.0, std::pow(200.0 * err / resasc, 1.5));
+  // Below 50 ulps of the integral's magnitude the estimate is rounding, not truncation.
+  err = std::max(err, 50.0 * std::numeric_limits<double>::epsilon() * resabs);
   out.value = kronrod * half;
-  own_error = std::abs((kronrod - gauss) * half);
-  out.error = own_error + propagated * std::abs(half);
+  own_error = err;
+  out.error = own_error + propagated * scale_half;
   return out;
 }
 
-// Globally adaptive K15 over the panels between consecutive breaks: split the panel with the
+// Globally adaptive Gauss-Kronrod over the panels between consecutive breaks: split the panel with the
 // largest own error until the total error is below rel_tol * |value| or the budget is spent.
 template <class G>
 Estimate adaptive(G&& g, const std::vector<double>& breaks, double rel_tol, Budget& budget,
                   bool record) {
+  const KronrodRule& rule = budget.rule;
   struct Panel {
     double a, b, own;
     Estimate est;
@@ -118,7 +145,7 @@ Estimate adaptive(G&& g, const std::vector<double>& breaks, double rel_tol, Budg
   for (std::size_t i = 0; i + 1 < breaks.size(); ++i) {
     if (!(breaks[i + 1] > breaks[i])) continue;
     Panel p{breaks[i], breaks[i + 1], 0.0, {}, true};
-    p.est = gauss_kronrod(g, p.a, p.b, record, p.own);
+    p.est = gauss_kronrod(g, rule, p.a, p.b, record, p.own);
     panels.push_back(std::move(p));
   }
   for (;;) {
@@ -145,8 +172,8 @@ Estimate adaptive(G&& g, const std::vector<double>& breaks, double rel_tol, Budg
       continue;
     }
     Panel left{p.a, mid, 0.0, {}, true}, right{mid, p.b, 0.0, {}, true};
-    left.est = gauss_kronrod(g, left.a, left.b, record, left.own);
-    right.est = gauss_kronrod(g, right.a, right.b, record, right.own);
+    left.est = gauss_kronrod(g, rule, left.a, left.b, record, left.own);
+    right.est = gauss_kronrod(g, rule, right.a, right.b, record, right.own);
     panels[worst] = std::move(left);
     panels.push_back(std::move(right));
   }
@@ -211,8 +238,10 @@ struct Focus {
   double width;
 };
 
-// The pole for a cone around c: the nearest peak if it lies inside the cone or close enough that
-// its lobe (or its heavy GGX tail) varies faster across the cone than the cone is wide.
+// The pole for a cone around c: the nearest peak, if its lobe is much narrower than the cone and
+// it lies inside the cone or close enough that its lobe (or its heavy GGX tail) varies faster
+// across the cone than the cone is wide. A lobe about as wide as the cone is smooth on the
+// cone's scale, and polar coordinates about the axis suit it better (measured, bench (c)).
 std::optional<Focus> choose_focus(const std::vector<Peak>& peaks, const Vec3d& c, double a) {
   std::optional<Focus> best;
   double best_d = std::numeric_limits<double>::infinity();
@@ -225,6 +254,7 @@ std::optional<Focus> choose_focus(const std::vector<Peak>& peaks, const Vec3d& c
   }
   if (!best) return std::nullopt;
   // Rays from the pole must not wrap past the antipode (keeps r in [0, pi)).
+  if (best->width > a / 3.0) return std::nullopt;
   if (best_d < std::max(3.0 * a, a + 6.0 * best->width) && best_d + a < 0.9 * kPi) return best;
   return std::nullopt;
 }
@@ -359,7 +389,7 @@ Estimate run(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& wo, 
   if (const auto why = validate(options)) throw std::invalid_argument("aperture average: " + *why);
   check_unit(wi, "wi");
   check_unit(wo, "wo");
-  Budget budget{options.max_evaluations};
+  Budget budget{options.max_evaluations, 0, kK15};
   const Problem pr{model, wo, eta_i, eta_t, options.detector_half_angle, options.source_half_angle};
   Estimate e = source_average(pr, wi, options.tolerance, budget, record);
   result.value = e.value;

@@ -127,14 +127,18 @@ TEST(Aperture, ZeroHalfAngleIsThePointValueInOneEvaluation) {
 }
 
 TEST(Aperture, Beckmann0023MatchesReference) {
-  for (const Case& c : transmission_cases(beckmann(0.023)))
+  for (const Case& c : transmission_cases(beckmann(0.023))) {
+    expect_matches_reference(c, 0.5 * kDeg, 1e-3);
     expect_matches_reference(c, 0.5 * kDeg, 1e-4);
+  }
 }
 
 TEST(Aperture, Ggx0394MatchesReferenceAtEveryHalfAngle) {
   for (const double half_angle : {0.25, 0.5, 1.0, 2.0})
-    for (const Case& c : transmission_cases(ggx(0.394)))
+    for (const Case& c : transmission_cases(ggx(0.394))) {
+      expect_matches_reference(c, half_angle * kDeg, 1e-3);
       expect_matches_reference(c, half_angle * kDeg, 1e-4);
+    }
 }
 
 TEST(Aperture, Beckmann0023PeakIsFarAboveTheAverage) {
@@ -167,7 +171,8 @@ TEST(Aperture, NarrowLobeInsideAndNearTheCone) {
   };
   // The lobe (width ~ 0.02 deg from air) needs a much finer reference grid.
   const Grid fine{160, 320, 6};
-  for (const Case& c : cases) expect_matches_reference(c, a, 1e-4, fine);
+  for (const double tolerance : {1e-3, 1e-4})  // K7 and K15 panels
+    for (const Case& c : cases) expect_matches_reference(c, a, tolerance, fine);
 
   // Centred on the peak, the cone holds the whole lobe: the average is its transmitted power
   // over the cone's solid angle, about T / Omega with T ~ 0.96.

@@ -22,3 +22,5 @@ if(TARGET gonio_test_usbtmc AND UMOCKDEV_WRAPPER)
   set_target_properties(detector_usbtmc_test PROPERTIES CROSSCOMPILING_EMULATOR ${UMOCKDEV_WRAPPER})
   gtest_discover_tests(detector_usbtmc_test DISCOVERY_TIMEOUT 60)
 endif()
+
+gonio_test(detector_sim_test SOURCES test_sim_detector.cpp LIBS gonio_sim gonio_drivers)

@@ -1,5 +1,6 @@
 #include "gonio/analysis/sampling.hpp"
 
+#include <algorithm>
 #include <cmath>
 #include <limits>
 #include <numbers>
@@ -100,9 +101,13 @@ double sample_beckmann_slope_x(double cos_t, double sin_t, double u1) {
   // u1 = 0 would ask for x = -inf; 2^-60 puts it at x ~ -6.4, far in the tail.
   const double target = std::max(clamp_unit(u1), 0x1p-60) * cdf(hi);
   const double log_target = std::log(target);
+  // Converged when C matches the target to rounding: in the upper part C is flat and known only
+  // to ~1e-16 absolute (as is u1 itself), so x cannot be resolved further there.
+  const double tol_c = target < 0.5 * cdf(hi) ? 4e-16 * target : 4e-16 * cdf(hi);
   double x = std::min(0.0, hi);
-  for (int k = 0; k < 200; ++k) {
+  for (int k = 0; k < 100; ++k) {
     const double c = cdf(x);
+    if (std::abs(c - target) <= tol_c) break;
     const double dens = (cos_t - x * sin_t) * std::exp(-x * x) / kSqrtPi;
     if (c > target) hi = x; else lo = x;
     double next = 0.5 * (lo + hi);
@@ -110,11 +115,9 @@ double sample_beckmann_slope_x(double cos_t, double sin_t, double u1) {
       const double newton = x - (std::log(c) - log_target) * c / dens;
       if (newton > lo && newton < hi) next = newton;
     }
-    if (std::abs(next - x) <= 1e-15 * (1.0 + std::abs(x)) || hi - lo <= 1e-15 * (1.0 + std::abs(x))) {
-      x = next;
-      break;
-    }
+    const bool done = std::abs(next - x) <= 1e-14 * (1.0 + std::abs(x));
     x = next;
+    if (done) break;
   }
   return x;
 }
@@ -221,13 +224,17 @@ double erfc_inverse(double q) {
   if (!(q < 2.0)) q = 2.0 - 0x1p-52;
   if (q > 1.0) return -erfc_inverse(2.0 - q);
   if (q == 1.0) return 0.0;
-  // Solve log erfc(x) = log q on [0, 27] (erfc(27) underflows). log erfc is concave and
-  // decreasing, so Newton from x = 0 approaches from the right monotonically; the bracket guards
-  // against rounding.
+  // Start from the normal-tail quantile of Abramowitz & Stegun 26.2.23 (|error| < 4.5e-4 in
+  // z = x sqrt 2), then Newton on log erfc(x) = log q (log erfc is concave: Newton converges
+  // quadratically from there), kept inside [0, 27] (erfc(27) underflows) by bisection.
+  const double t = std::sqrt(-2.0 * std::log(0.5 * q));
+  const double z = t - (2.515517 + 0.802853 * t + 0.010328 * t * t) /
+                           (1.0 + 1.432788 * t + 0.189269 * t * t + 0.001308 * t * t * t);
   const double log_q = std::log(q);
-  double lo = 0.0, hi = 27.0, x = 0.0;
-  for (int k = 0; k < 200; ++k) {
+  double lo = 0.0, hi = 27.0, x = std::clamp(z / std::sqrt(2.0), 0.0, 27.0);
+  for (int k = 0; k < 100; ++k) {
     const double e = std::erfc(x);
+    if (std::abs(e - q) <= 4e-16 * q) break;
     if (e > q) lo = x; else hi = x;
     double next = 0.5 * (lo + hi);
     const double dens = 2.0 / kSqrtPi * std::exp(-x * x);
@@ -235,8 +242,9 @@ double erfc_inverse(double q) {
       const double newton = x + (std::log(e) - log_q) * e / dens;
       if (newton > lo && newton < hi) next = newton;
     }
-    if (std::abs(next - x) <= 1e-15 * (1.0 + x)) return next;
+    const bool done = std::abs(next - x) <= 1e-15 * (1.0 + x);
     x = next;
+    if (done) break;
   }
   return x;
 }

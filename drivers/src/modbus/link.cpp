@@ -118,6 +118,7 @@ struct ModbusLink::Impl {
   bool is_tcp = true;
   bool connected = false;
   bool ever_connected = false;
+  bool needs_flush = false;  // a failed attempt may leave a late reply on the line
   ~Impl() {
     if (ctx) {
       if (connected) modbus_close(ctx);
@@ -310,6 +311,11 @@ Status ModbusLink::transact(int unit, Op op, std::uint16_t address, std::uint16_
       reconnecting = false;
     }
 
+    if (impl_->needs_flush) {
+      // A reply that arrives after its request gave up must not be taken for the next one's.
+      modbus_flush(impl_->ctx);
+      impl_->needs_flush = false;
+    }
     modbus_set_slave(impl_->ctx, unit);
     const auto t0 = std::chrono::steady_clock::now();
     int rc = -1;
@@ -334,6 +340,7 @@ Status ModbusLink::transact(int unit, Op op, std::uint16_t address, std::uint16_
                                                  " registers"}
                                : translate_modbus_error(err, what);
     record_attempt(&e.kind, micros);
+    impl_->needs_flush = true;
 
     if (e.kind == ErrorKind::disconnected) {
       modbus_close(impl_->ctx);
@@ -358,8 +365,6 @@ Status ModbusLink::transact(int unit, Op op, std::uint16_t address, std::uint16_
                e.describe() + "; retry " + std::to_string(attempt) + " of " +
                    std::to_string(options_.max_retries));
       wait_backoff();
-      // A late or partial reply of the failed attempt must not be read as the next one's.
-      modbus_flush(impl_->ctx);
       continue;
     }
     if (retry_kind) e.message += " (after " + std::to_string(options_.max_retries) + " retries)";

@@ -1,8 +1,8 @@
 #include "gonio/analysis/albedo.hpp"
 
 #include <algorithm>
-#include <deque>
 #include <cmath>
+#include <deque>
 #include <limits>
 #include <numbers>
 #include <stdexcept>

@@ -65,7 +65,9 @@ Vec3d sample_d_cos(Distribution d, double alpha, double u1, double u2) {
 }
 
 // wi on the +z side: visibility from below is visibility of -wi from above, with the same m.
-Vec3d upper(const Vec3d& wi) { return wi.z < 0.0 ? -wi : wi; }
+Vec3d upper(const Vec3d& wi) {
+  return wi.z < 0.0 ? -wi : wi;
+}
 
 // Heitz 2018: sample the visible hemisphere of the stretched (alpha = 1) configuration as a
 // projected disk warped toward the view, then unstretch.
@@ -80,8 +82,7 @@ Vec3d sample_visible_ggx(double alpha, const Vec3d& wi_up, double u1, double u2)
   double p2 = r * std::sin(phi);
   const double s = 0.5 * (1.0 + vh.z);
   p2 = (1.0 - s) * std::sqrt(std::max(0.0, 1.0 - p1 * p1)) + s * p2;
-  const Vec3d nh =
-      t1 * p1 + t2 * p2 + vh * std::sqrt(std::max(0.0, 1.0 - p1 * p1 - p2 * p2));
+  const Vec3d nh = t1 * p1 + t2 * p2 + vh * std::sqrt(std::max(0.0, 1.0 - p1 * p1 - p2 * p2));
   // Rounding can put nh a hair below the plane at the disk's rim: keep m above it.
   const double nz = std::max(nh.z, std::numeric_limits<double>::min());
   return normalize(Vec3d{alpha * nh.x, alpha * nh.y, nz});
@@ -89,7 +90,8 @@ Vec3d sample_visible_ggx(double alpha, const Vec3d& wi_up, double u1, double u2)
 
 // The x slope of the stretched Beckmann visible-slope density, proportional to
 // (cos t - x sin t)+ exp(-x^2) (Heitz & d'Eon 2014), by inverting its CDF
-//   C(x) = [cos t erfc(-x) + sin t exp(-x^2) / sqrt(pi)] / 2   (all terms positive: no cancellation)
+//   C(x) = [cos t erfc(-x) + sin t exp(-x^2) / sqrt(pi)] / 2   (all terms positive: no
+//   cancellation)
 // with Newton on log C, which is concave (log-concave density), safeguarded by bisection.
 double sample_beckmann_slope_x(double cos_t, double sin_t, double u1) {
   auto cdf = [&](double x) {
@@ -109,7 +111,10 @@ double sample_beckmann_slope_x(double cos_t, double sin_t, double u1) {
     const double c = cdf(x);
     if (std::abs(c - target) <= tol_c) break;
     const double dens = (cos_t - x * sin_t) * std::exp(-x * x) / kSqrtPi;
-    if (c > target) hi = x; else lo = x;
+    if (c > target)
+      hi = x;
+    else
+      lo = x;
     double next = 0.5 * (lo + hi);
     if (c > 0.0 && dens > 0.0) {
       const double newton = x - (std::log(c) - log_target) * c / dens;
@@ -132,7 +137,8 @@ Vec3d sample_visible_beckmann(double alpha, const Vec3d& wi_up, double u1, doubl
   // The y slope is independent, density exp(-y^2)/sqrt(pi): (1 + erf y)/2 = u2, taken from the
   // nearer tail so that neither end loses precision (u2 = 0 is clamped to 2^-60).
   u2 = clamp_unit(u2);
-  const double sy = u2 < 0.5 ? -erfc_inverse(2.0 * std::max(u2, 0x1p-60)) : erfc_inverse(2.0 * (1.0 - u2));
+  const double sy =
+      u2 < 0.5 ? -erfc_inverse(2.0 * std::max(u2, 0x1p-60)) : erfc_inverse(2.0 * (1.0 - u2));
   const double gx = alpha * (cos_phi * sx - sin_phi * sy);
   const double gy = alpha * (sin_phi * sx + cos_phi * sy);
   return normalize(Vec3d{-gx, -gy, 1.0});
@@ -176,8 +182,8 @@ Vec3d sample_wm_unchecked(const Microfacet<double>& model, const Vec3d& wi, doub
     case SamplingMethod::walter:
       return sample_d_cos(model.distribution, model.alpha, u1, u2);
     case SamplingMethod::walter_widened:
-      return sample_d_cos(model.distribution,
-                          widened_alpha(model.distribution, model.alpha, wi.z), u1, u2);
+      return sample_d_cos(model.distribution, widened_alpha(model.distribution, model.alpha, wi.z),
+                          u1, u2);
     case SamplingMethod::visible:
       if (model.distribution == Distribution::ggx)
         return sample_visible_ggx(model.alpha, upper(wi), u1, u2);
@@ -190,9 +196,12 @@ Vec3d sample_wm_unchecked(const Microfacet<double>& model, const Vec3d& wi, doub
 
 std::string_view to_string(SamplingMethod method) {
   switch (method) {
-    case SamplingMethod::walter: return "walter";
-    case SamplingMethod::walter_widened: return "walter-widened";
-    case SamplingMethod::visible: return "visible";
+    case SamplingMethod::walter:
+      return "walter";
+    case SamplingMethod::walter_widened:
+      return "walter-widened";
+    case SamplingMethod::visible:
+      return "visible";
   }
   return "?";
 }
@@ -235,7 +244,10 @@ double erfc_inverse(double q) {
   for (int k = 0; k < 100; ++k) {
     const double e = std::erfc(x);
     if (std::abs(e - q) <= 4e-16 * q) break;
-    if (e > q) lo = x; else hi = x;
+    if (e > q)
+      lo = x;
+    else
+      hi = x;
     double next = 0.5 * (lo + hi);
     const double dens = 2.0 / kSqrtPi * std::exp(-x * x);
     if (e > 0.0 && dens > 0.0) {
@@ -277,7 +289,7 @@ std::optional<BsdfSample> sample_bsdf(const Microfacet<double>& model, const Vec
   if (s.reflected) {
     s.wo = reflect(wi, wm);
     if (!(s.wo.z * wi.z > 0.0)) return std::nullopt;  // reflected into the surface
-    s.pdf = pm * F / (4.0 * std::abs(c));              // (14); |wo.m| = |wi.m|
+    s.pdf = pm * F / (4.0 * std::abs(c));             // (14); |wo.m| = |wi.m|
   } else {
     if (index_matched(eta_i, eta_t)) return std::nullopt;  // straight-through delta
     const auto wt = refract(wi, wm, eta_i / eta_t);
@@ -326,8 +338,7 @@ double pdf_bsdf(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& w
   const double F = fresnel_dielectric(std::abs(ci), eta_i, eta_t);
   if (!(F < 1.0)) return 0.0;
   const double denom = length_squared(wi * eta_i + wo * eta_t);
-  return pdf_wm_unchecked(model, wi, *h, method) * (1.0 - F) * eta_t * eta_t * std::abs(co) /
-         denom;
+  return pdf_wm_unchecked(model, wi, *h, method) * (1.0 - F) * eta_t * eta_t * std::abs(co) / denom;
 }
 
 }  // namespace gonio::analysis

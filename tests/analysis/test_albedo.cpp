@@ -41,8 +41,8 @@ TEST(Albedo, ReferenceValuesGgx0394AirIntoGlass) {
   // physics.md prints five decimals, except 0.8670 (four): half a unit of the last digit, plus
   // a hair for 0.8670, which we get as 0.866948 (an independent 8000^2 midpoint rule over wo
   // gives 0.86694 too).
-  const Ref refs[] = {{0.0, 0.03333, 0.94618, 6e-6}, {30.0, 0.03508, 0.93525, 6e-6},
-                      {60.0, 0.05222, 0.8670, 6e-5}};
+  const Ref refs[] = {
+      {0.0, 0.03333, 0.94618, 6e-6}, {30.0, 0.03508, 0.93525, 6e-6}, {60.0, 0.05222, 0.8670, 6e-5}};
   for (const Ref& r : refs) {
     const ga::Albedo a = albedo_of(ggx, r.theta, false);
     EXPECT_NEAR(a.R, r.R, 6e-6) << "theta_i = " << r.theta;
@@ -89,9 +89,8 @@ TEST(Albedo, EnergyConservation) {
           ASSERT_TRUE(std::isfinite(a.R) && std::isfinite(a.T));
           EXPECT_GE(a.R, 0.0);
           EXPECT_GE(a.T, 0.0);
-          EXPECT_LE(a.R + a.T, 1.0 + 2e-5)
-              << static_cast<int>(d) << " alpha " << alpha_b << " theta " << theta
-              << (inside ? " inside" : " air");
+          EXPECT_LE(a.R + a.T, 1.0 + 2e-5) << static_cast<int>(d) << " alpha " << alpha_b
+                                           << " theta " << theta << (inside ? " inside" : " air");
         }
 }
 
@@ -126,9 +125,9 @@ TEST(Albedo, AgreesWithMonteCarlo) {
     constexpr int n = 200000;
     double sum_r = 0, sum_t = 0, sum_r2 = 0, sum_t2 = 0;
     for (int k = 0; k < n; ++k) {
-      const auto s = ga::sample_bsdf(m, wi_of(c.theta, c.inside), c.inside ? kGlass : 1.0,
-                                     c.inside ? 1.0 : kGlass, u(), u(), u(),
-                                     ga::SamplingMethod::visible);
+      const auto s =
+          ga::sample_bsdf(m, wi_of(c.theta, c.inside), c.inside ? kGlass : 1.0,
+                          c.inside ? 1.0 : kGlass, u(), u(), u(), ga::SamplingMethod::visible);
       if (!s) continue;
       (s->reflected ? sum_r : sum_t) += s->weight;
       (s->reflected ? sum_r2 : sum_t2) += s->weight * s->weight;
@@ -166,7 +165,8 @@ TEST(Albedo, ExtremesStayFinite) {
         for (bool inside : {false, true}) {
           const ga::Microfacet<double> m{d, alpha};
           const Vec3d wi{std::sqrt(1.0 - cos_i * cos_i), 0.0, inside ? -cos_i : cos_i};
-          const ga::Albedo a = ga::albedo(m, wi, inside ? kGlass : 1.0, inside ? 1.0 : kGlass, 1e-4);
+          const ga::Albedo a =
+              ga::albedo(m, wi, inside ? kGlass : 1.0, inside ? 1.0 : kGlass, 1e-4);
           EXPECT_TRUE(std::isfinite(a.R) && std::isfinite(a.T) && std::isfinite(a.error_estimate));
           EXPECT_LE(a.R + a.T, 1.0 + 1e-4);
         }
@@ -193,16 +193,26 @@ TEST(Albedo, RefusesBadInputWithAReason) {
     }
     return "";
   };
-  EXPECT_NE(message([&] { ga::albedo(ggx, {1, 0, 0}, 1.0, kGlass); }).find("surface plane"),
+  EXPECT_NE(message([&] {
+              ga::albedo(ggx, {1, 0, 0}, 1.0, kGlass);
+            }).find("surface plane"),
             std::string::npos);
-  EXPECT_NE(message([&] { ga::albedo(ggx, {0, 0, 0}, 1.0, kGlass); }).find("wi"),
+  EXPECT_NE(message([&] {
+              ga::albedo(ggx, {0, 0, 0}, 1.0, kGlass);
+            }).find("wi"),
             std::string::npos);
-  EXPECT_NE(message([&] { ga::albedo(ggx, {0, 0, 1}, 0.5, kGlass); }).find("refractive"),
+  EXPECT_NE(message([&] {
+              ga::albedo(ggx, {0, 0, 1}, 0.5, kGlass);
+            }).find("refractive"),
             std::string::npos);
-  EXPECT_NE(message([&] { ga::albedo(ggx, {0, 0, 1}, 1.0, kGlass, 0.0); }).find("tolerance"),
+  EXPECT_NE(message([&] {
+              ga::albedo(ggx, {0, 0, 1}, 1.0, kGlass, 0.0);
+            }).find("tolerance"),
             std::string::npos);
   const ga::Microfacet<double> smooth{Distribution::ggx, 1e-7};
-  EXPECT_NE(message([&] { ga::albedo(smooth, {0, 0, 1}, 1.0, kGlass); }).find("smooth"),
+  EXPECT_NE(message([&] {
+              ga::albedo(smooth, {0, 0, 1}, 1.0, kGlass);
+            }).find("smooth"),
             std::string::npos);
 }
 

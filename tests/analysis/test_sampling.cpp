@@ -68,7 +68,9 @@ double gamma_q(double a, double x) {
   return std::exp(log_prefix) * h;
 }
 
-double chi2_p_value(double chi2, int dof) { return gamma_q(0.5 * dof, 0.5 * chi2); }
+double chi2_p_value(double chi2, int dof) {
+  return gamma_q(0.5 * dof, 0.5 * chi2);
+}
 
 // Pools bins with expected count below 5 and returns {chi2, dof}.
 std::pair<double, int> chi_square(const std::vector<double>& expected,
@@ -152,11 +154,11 @@ struct Warp {
     while (ps >= kPi) ps -= 2.0 * kPi;
     const double s = std::asinh((th - theta_c) / w_theta);
     const double t = std::asinh(ps / w_phi);
-    const int i = s < s_break
-                      ? std::clamp(static_cast<int>((s - s0) / (s_break - s0) * n_low), 0, n_low - 1)
-                      : std::clamp(n_low + static_cast<int>((s - s_break) / (s1 - s_break) *
-                                                            (ns - n_low)),
-                                   n_low, ns - 1);
+    const int i =
+        s < s_break
+            ? std::clamp(static_cast<int>((s - s0) / (s_break - s0) * n_low), 0, n_low - 1)
+            : std::clamp(n_low + static_cast<int>((s - s_break) / (s1 - s_break) * (ns - n_low)),
+                         n_low, ns - 1);
     const int j = std::clamp(static_cast<int>((t - t0) / (t1 - t0) * nt), 0, nt - 1);
     return i * nt + j;
   }
@@ -188,7 +190,7 @@ double integrate_cell(const Warp& w, const Pdf& pdf, double sa, double sb, doubl
   const double q[4] = {gauss4x4(w, pdf, sa, sm, ta, tm), gauss4x4(w, pdf, sm, sb, ta, tm),
                        gauss4x4(w, pdf, sa, sm, tm, tb), gauss4x4(w, pdf, sm, sb, tm, tb)};
   const double sum = q[0] + q[1] + q[2] + q[3];
-    // 3e-4 relative (plus 1e-8 absolute, under 1e-3 of a count) keeps the error of an expected
+  // 3e-4 relative (plus 1e-8 absolute, under 1e-3 of a count) keeps the error of an expected
   // count far below its Poisson noise.
   if (depth >= 4 || std::abs(sum - whole) <= 3e-4 * std::abs(sum) + 1e-8) return sum;
   return integrate_cell(w, pdf, sa, sm, ta, tm, q[0], depth + 1) +
@@ -231,7 +233,9 @@ Vec3d wi_of(double theta_deg, bool inside) {
 }
 
 std::string name_of(const Config& c) {
-  const char* d = c.dist == Distribution::ggx ? "ggx" : c.dist == Distribution::beckmann ? "beckmann" : "phong";
+  const char* d = c.dist == Distribution::ggx        ? "ggx"
+                  : c.dist == Distribution::beckmann ? "beckmann"
+                                                     : "phong";
   std::string m(ga::to_string(c.method));
   std::replace(m.begin(), m.end(), '-', '_');
   char buf[160];
@@ -259,7 +263,9 @@ std::vector<Config> chi2_configs() {
 }
 
 // gtest prints a failing parameter with this instead of its bytes.
-void PrintTo(const Config& c, std::ostream* os) { *os << name_of(c); }
+void PrintTo(const Config& c, std::ostream* os) {
+  *os << name_of(c);
+}
 
 const std::vector<Config>& all_configs() {
   static const std::vector<Config> configs = chi2_configs();
@@ -344,14 +350,18 @@ TEST_P(SamplerChiSquare, MatchesPdfAndWeightIdentities) {
     std::vector<std::size_t> order(expected.size());
     for (std::size_t k = 0; k < order.size(); ++k) order[k] = k;
     auto term = [&](std::size_t k) {
-      return expected[k] > 0.0 ? (observed[k] - expected[k]) * (observed[k] - expected[k]) / expected[k] : observed[k];
+      return expected[k] > 0.0
+                 ? (observed[k] - expected[k]) * (observed[k] - expected[k]) / expected[k]
+                 : observed[k];
     };
     std::partial_sort(order.begin(), order.begin() + 5, order.end(),
                       [&](std::size_t a, std::size_t b) { return term(a) > term(b); });
     for (int k = 0; k < 5; ++k) {
       const std::size_t b = order[static_cast<std::size_t>(k)];
       std::printf("  bin %zu (%s, s %zu, t %zu): expected %.2f observed %.0f\n", b,
-                  b == expected.size() - 1 ? "rejected" : b < nr ? "reflection" : "transmission",
+                  b == expected.size() - 1 ? "rejected"
+                  : b < nr                 ? "reflection"
+                                           : "transmission",
                   (b % nr) / 48, (b % nr) % 48, expected[b], observed[b]);
     }
   }
@@ -452,8 +462,8 @@ TEST(Sampling, ExtremeCasesStayFinite) {
   const double phong_exponents[] = {0.0, 1.0, 1e3, 1e6};
   const double cosines[] = {1.0, 0.5, 1e-3, 1e-6, 1e-9};
   const double us[] = {0.0, 1e-300, 0.5, 1.0 - 0x1p-53, 1.0};
-  const std::pair<double, double> indices[] = {{1.0, kGlass}, {kGlass, 1.0}, {kGlass, kGlass},
-                                               {kGlass, kGlass + 1e-12}};
+  const std::pair<double, double> indices[] = {
+      {1.0, kGlass}, {kGlass, 1.0}, {kGlass, kGlass}, {kGlass, kGlass + 1e-12}};
   std::vector<ga::Microfacet<double>> models;
   for (double a : alphas) {
     models.push_back({Distribution::ggx, a, ga::G1Form::exact});
@@ -486,21 +496,48 @@ TEST(Sampling, ExtremeCasesStayFinite) {
                 }
               }
             // Arbitrary pairs, including in-plane and exactly opposite directions.
-            for (const Vec3d& wo : {Vec3d{0, 0, 1}, Vec3d{0, 0, -1}, -wi, Vec3d{1, 0, 0},
-                                    Vec3d{wi.x, 0.0, -wi.z}})
+            for (const Vec3d& wo :
+                 {Vec3d{0, 0, 1}, Vec3d{0, 0, -1}, -wi, Vec3d{1, 0, 0}, Vec3d{wi.x, 0.0, -wi.z}})
               ASSERT_TRUE(std::isfinite(ga::pdf_bsdf(model, wi, wo, ei, et, m)));
           }
   EXPECT_GT(samples, 1000);
   // Index matched: the transmitted ray is a delta, never sampled; eta within 1e-12 likewise.
   const ga::Microfacet<double> ggx{Distribution::ggx, 0.3};
   for (auto [ei, et] : {std::pair{kGlass, kGlass}, std::pair{kGlass, kGlass + 1e-12}}) {
-    const auto s = ga::sample_bsdf(ggx, {0.0, 0.0, 1.0}, ei, et, 0.5, 0.3, 0.3,
-                                   SamplingMethod::visible);
+    const auto s =
+        ga::sample_bsdf(ggx, {0.0, 0.0, 1.0}, ei, et, 0.5, 0.3, 0.3, SamplingMethod::visible);
     EXPECT_FALSE(s.has_value());
   }
   // Refused input.
   EXPECT_FALSE(ga::sample_bsdf(ggx, {0, 0, 1}, 0.5, kGlass, 0.5, 0.5, 0.5, SamplingMethod::walter));
   EXPECT_FALSE(ga::sample_bsdf(ggx, {1, 0, 0}, 1.0, kGlass, 0.5, 0.5, 0.5, SamplingMethod::walter));
+}
+
+// The rational G1 changes the weights (not the densities): the identities still hold.
+TEST(Sampling, RationalG1WeightsMatchTheBsdf) {
+  for (Distribution d : {Distribution::beckmann, Distribution::phong})
+    for (SamplingMethod m :
+         {SamplingMethod::walter, SamplingMethod::walter_widened, SamplingMethod::visible}) {
+      if (ga::sampling_supported(d, m)) continue;
+      const ga::Microfacet<double> model{
+          d, d == Distribution::phong ? ga::phong_from_beckmann(0.3) : 0.3, ga::G1Form::rational};
+      for (bool inside : {false, true}) {
+        const Vec3d wi = wi_of(70.0, inside);
+        const double ei = inside ? kGlass : 1.0, et = inside ? 1.0 : kGlass;
+        Uniform u(5);
+        int checked = 0;
+        for (int k = 0; k < 2000; ++k) {
+          const auto s = ga::sample_bsdf(model, wi, ei, et, u(), u(), u(), m);
+          if (!s) continue;
+          const double p = ga::pdf_bsdf(model, wi, s->wo, ei, et, m);
+          const double f = ga::bsdf(model, wi, s->wo, ei, et);
+          ASSERT_NEAR(p / s->pdf, 1.0, 1e-9);
+          ASSERT_NEAR(f * std::abs(s->wo.z) / p, s->weight, 1e-9 * s->weight + 1e-300);
+          ++checked;
+        }
+        EXPECT_GT(checked, 500);
+      }
+    }
 }
 
 // Total internal reflection: past the critical angle a smooth-ish surface reflects everything.
@@ -536,8 +573,8 @@ TEST(Sampling, WeightVarianceReport) {
         Uniform u(2024);
         double sum = 0.0, sum2 = 0.0;
         for (int k = 0; k < n; ++k) {
-          const auto s = ga::sample_bsdf(r.model, wi_of(theta, false), 1.0, kGlass, u(), u(), u(),
-                                         method);
+          const auto s =
+              ga::sample_bsdf(r.model, wi_of(theta, false), 1.0, kGlass, u(), u(), u(), method);
           const double w = s ? s->weight : 0.0;
           sum += w;
           sum2 += w * w;

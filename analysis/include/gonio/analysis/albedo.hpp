@@ -6,9 +6,13 @@
 // branch and its Jacobian cancels against the one inside f (14, 17), so
 //   R = int F(wi, wm) G(wi, wo_r(wm), wm) |wi.wm| D(wm) / |wi.n| dw_m,
 //   T = int (1 - F(wi, wm)) G(wi, wo_t(wm), wm) |wi.wm| D(wm) / |wi.n| dw_m,
-// over the unit square mapped through the D|wm.n| sampling transform, by nested Gauss-Legendre
-// rules split where the integrand is cut (back-facing microfacets, scattered ray on the wrong
-// side, total internal reflection), whose order doubles until the change is below tolerance.
+// over the unit square mapped through the D|wm.n| sampling transform (u1 -> theta_m, u2 -> phi_m).
+// Inner integral over u1: Gauss-Legendre on pieces split where the integrand is cut or kinked
+// (back-facing microfacets, scattered ray in the plane, onset of total internal reflection),
+// each piece's order doubling until the change is below tolerance / 20. Outer integral over phi
+// (wi is rotated into the xz plane, so phi in [0, pi] suffices): 16-point Gauss-Legendre panels
+// halved adaptively until each agrees with its halves, because the cuts appearing at particular
+// phi leave kinks there that a single global order would resolve only slowly.
 #pragma once
 
 #include "gonio/analysis/microfacet.hpp"

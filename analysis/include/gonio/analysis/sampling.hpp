@@ -52,14 +52,16 @@ std::optional<std::string> sampling_supported(Distribution d, SamplingMethod m);
 // Samples wo for unit wi. u_select chooses reflection vs refraction, (u1, u2) the microfacet
 // normal. Returns nullopt when no sample exists: the microfacet faces away from wi (walter), the
 // scattered ray goes to the wrong side of the surface, wi or wo lies in the surface plane, the
-// indices are matched (the straight-through ray is a delta), or the model/method/indices are
-// refused (validate, validate_indices, sampling_supported). A zero-weight sample can occur.
+// refracted branch is chosen with matched indices (|eta_i - eta_t| <= 1e-9 max(eta_i, eta_t):
+// the straight-through ray is a delta, no density), or the model/method/indices are refused
+// (validate, validate_indices, sampling_supported). A zero-weight sample can occur.
 std::optional<BsdfSample> sample_bsdf(const Microfacet<double>& model, const Vec3d& wi,
                                       double eta_i, double eta_t, double u_select, double u1,
                                       double u2, SamplingMethod method);
 
 // Density of sample_bsdf's wo in 1/sr, for ANY pair of unit directions (0 where the sampler never
-// goes). Integrates over the sphere to 1 minus the probability that sample_bsdf returns nullopt.
+// goes, e.g. transmission with matched indices). Integrates over the sphere to 1 minus the
+// probability that sample_bsdf returns nullopt.
 double pdf_bsdf(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& wo, double eta_i,
                 double eta_t, SamplingMethod method);
 

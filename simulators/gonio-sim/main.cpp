@@ -41,7 +41,16 @@ int main(int argc, char** argv) {
   auto* model_option = app.add_option("--sample-model", model_name, "simulated sample: ggx | beckmann | phong")
                            ->check(CLI::IsMember({"ggx", "beckmann", "phong"}));
   auto* alpha_option =
-      app.add_option("--alpha", alpha, "roughness (Phong: the exponent)")->check(CLI::PositiveNumber);
+      app.add_option("--alpha", alpha, "roughness (Phong: the exponent)")
+          ->check(CLI::Validator(
+              [](std::string& text) -> std::string {
+                try {
+                  if (std::stod(text) > 0) return "";
+                } catch (const std::exception&) {
+                }
+                return "must be a positive number (the model's roughness, e.g. 0.394)";
+              },
+              "POSITIVE"));
   auto* eta_option = app.add_option("--eta", eta, "refractive index of the simulated sample")
                          ->check(CLI::Range(1.0, 10.0));
   auto* lit_option = app.add_option("--lit-from", lit_from_name, "the side the sample is meant to be lit from: air | glass")

@@ -1,0 +1,150 @@
+// The composed simulated rig in-process: the axes' physical angles drive the ground truth the
+// detector reads, the served rig names every endpoint, and a rig the simulator cannot serve is
+// refused with the reason.
+#include "gonio/sim/rig_sim.hpp"
+
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <string>
+
+#include "gonio/protocol/rig.hpp"
+
+namespace gp = gonio::protocol;
+namespace gs = gonio::sim;
+
+namespace {
+
+gp::Rig rig_with_free_ports() {
+  gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
+  for (auto& axis : rig.axes) axis.endpoint = "127.0.0.1:0";
+  rig.detector.endpoint = "127.0.0.1:0";
+  return rig;
+}
+
+// Moves an axis (controller coordinates = physical after power-up at home) and waits out the
+// motion on the virtual clock: the end time is known exactly, nothing is guessed.
+void move_and_arrive(gs::SimAxis& axis, const gs::VirtualClock& clock, double target_deg) {
+  ASSERT_EQ(axis.move_to(target_deg), 0);
+  const gs::SimAxisState moving = axis.state();
+  clock.sleep_for(moving.motion_end - clock.now());
+  gs::SimAxisState state = axis.state();
+  for (int i = 0; state.moving && i < 1000; ++i) {
+    clock.sleep_for(state.motion_end - clock.now() + 1e-3);
+    state = axis.state();
+  }
+  ASSERT_FALSE(state.moving);
+  // Approached from below, the load sits on the target; from above it lags by the backlash.
+  EXPECT_NEAR(state.load, target_deg, 0.02 + 1e-9);
+}
+
+double reading_value(const std::string& reply) { return std::stod(reply.substr(0, reply.find(','))); }
+
+}  // namespace
+
+TEST(RigSim, DetectorReadsTheGroundTruthOfThePresentPose) {
+  gs::RigSimOptions options;
+  options.time_scale = 1000;
+  gs::RigSim sim(rig_with_free_ports(), options);
+  const auto ready = sim.ready_json();
+  ASSERT_EQ(ready["modbus_tcp"].size(), 1u);
+  EXPECT_EQ(sim.served_rig().axes[0].endpoint, ready["modbus_tcp"][0]["endpoint"].get<std::string>());
+  EXPECT_EQ(sim.served_rig().detector.endpoint, ready["detector"]["tcp"].get<std::string>());
+  EXPECT_EQ(sim.model(), gp::SampleModel::ggx);
+  EXPECT_DOUBLE_EQ(sim.alpha(), 0.394);
+  EXPECT_DOUBLE_EQ(sim.eta(), 1.51);
+
+  // Parked at home (0, 0): the detector stands in front of the source and shadows it.
+  EXPECT_EQ(sim.true_current(), 0.0);
+  gs::SimAxis* detector_arm = sim.axis(gp::AxisRole::detector_arm);
+  ASSERT_NE(detector_arm, nullptr);
+  move_and_arrive(*detector_arm, sim.clock(), 180.0);
+  const auto angles = sim.angles();
+  EXPECT_NEAR(angles.detector, gonio::analysis::kPi, 1e-12);
+  const double truth = sim.optics().photocurrent(angles, sim.rig_time());
+  EXPECT_NEAR(sim.true_current() / truth, 1.0, 1e-12);
+  EXPECT_GT(truth, 2e-6);  // about 3.9 uA straight through ground glass
+
+  gs::SimDetector& detector = sim.detector();
+  detector.handle("CONF:RANGE 4");  // 20 uA full scale
+  detector.handle("CONF:INT 0.1");
+  (void)detector.handle("READ?");  // may still see the range change settle
+  double sum = 0;
+  const int repeats = 20;
+  for (int i = 0; i < repeats; ++i) sum += reading_value(detector.handle("READ?"));
+  const double mean = sum / repeats;
+  // Flicker 0.2 % rms per reading: the mean of 20 has 0.045 %; 0.3 % is over 6 sigma.
+  EXPECT_NEAR(mean / (truth + sim.rig().simulator.dark_current), 1.0, 3e-3) << mean;
+
+  // The lobe falls off 10 deg away, as the model says (approached from below: no backlash lag).
+  move_and_arrive(*detector_arm, sim.clock(), 160.0);
+  move_and_arrive(*detector_arm, sim.clock(), 170.0);
+  EXPECT_NEAR(sim.angles().detector, 170.0 * gonio::analysis::kPi / 180, 1e-12);
+  EXPECT_NEAR(sim.true_current() / truth, 2.5108 / 17.233 * std::cos(10 * gonio::analysis::kPi / 180), 5e-3);
+  sim.stop();
+  EXPECT_TRUE(sim.final_json()["stopped"].get<bool>());
+}
+
+TEST(RigSim, OptionsOverrideTheSimulatedSample) {
+  gs::RigSimOptions options;
+  options.model = gp::SampleModel::beckmann;
+  options.alpha = 0.2;
+  options.eta = 1.45;
+  options.lit_from = gp::LitFrom::glass;
+  gp::Rig rig = rig_with_free_ports();
+  rig.sample.index = 1.46;
+  rig.sample.hemisphere_index = 1.46;
+  gs::RigSim sim(rig, options);
+  EXPECT_EQ(sim.ready_json()["sample"]["model"], "beckmann");
+  EXPECT_DOUBLE_EQ(sim.optics().config().model.alpha, 0.2);
+  EXPECT_EQ(sim.optics().config().model.distribution, gonio::analysis::Distribution::beckmann);
+  EXPECT_DOUBLE_EQ(sim.eta(), 1.45);
+  EXPECT_EQ(sim.lit_from(), gp::LitFrom::glass);
+}
+
+TEST(RigSim, MonitorReadsTheSourcePowerTimesItsRatio) {
+  gp::Rig rig = rig_with_free_ports();
+  gp::MonitorConfig monitor;
+  monitor.instrument = rig.detector;
+  monitor.instrument.identity = "GONIO,MON-1";
+  monitor.ratio = 0.01;
+  rig.monitor = monitor;
+  gs::RigSimOptions options;
+  options.time_scale = 1000;
+  gs::RigSim sim(rig, options);
+  const auto ready = sim.ready_json();
+  ASSERT_TRUE(ready.contains("monitor"));
+  EXPECT_NE(ready["monitor"]["tcp"], ready["detector"]["tcp"]);
+  EXPECT_EQ(sim.served_rig().monitor->instrument.endpoint, ready["monitor"]["tcp"].get<std::string>());
+  EXPECT_EQ(ready["monitor"]["identity"].get<std::string>().rfind("GONIO,MON-1", 0), 0u);
+}
+
+TEST(RigSim, RefusesTwoRtuAxesOnOneLine) {
+  gp::Rig rig = rig_with_free_ports();
+  for (auto& axis : rig.axes) {
+    axis.driver = gp::AxisDriver::modbus_rtu;
+    axis.endpoint = "/dev/ttyUSB0";
+    axis.baud = 115200;
+  }
+  rig.axes[1].unit = 2;
+  try {
+    gs::RigSim sim(rig, {});
+    FAIL() << "accepted";
+  } catch (const std::invalid_argument& error) {
+    EXPECT_NE(std::string(error.what()).find("share the RTU line /dev/ttyUSB0"), std::string::npos) << error.what();
+  }
+}
+
+TEST(RigSim, ServesRtuAxesOnPtys) {
+  gp::Rig rig = rig_with_free_ports();
+  rig.axes[1].driver = gp::AxisDriver::modbus_rtu;
+  rig.axes[1].endpoint = "/dev/ttyUSB0";
+  rig.axes[1].baud = 115200;
+  gs::RigSim sim(rig, {});
+  const auto ready = sim.ready_json();
+  ASSERT_EQ(ready["modbus_rtu"].size(), 1u);
+  const std::string path = ready["modbus_rtu"][0]["path"];
+  EXPECT_EQ(path.rfind("/dev/pts/", 0), 0u) << path;
+  EXPECT_EQ(sim.served_rig().axes[1].endpoint, path);
+  EXPECT_EQ(ready["modbus_tcp"][0]["units"], nlohmann::json({1}));
+}

@@ -64,6 +64,129 @@ double median(std::vector<double> v) {
   return 0.5 * (lower + upper);
 }
 
+// One free parameter: after Levenberg-Marquardt, secant steps on the cost's gradient (Newton's
+// method with the curvature taken from two gradients), safeguarded by the bounds, a step limit
+// and backtracking on the cost. Why: a model that cannot fit the data has large residuals, its
+// Gauss-Newton curvature overestimates the true one, and LM then approaches the optimum only
+// linearly (hundreds of tiny steps along a flat valley); the secant converges superlinearly.
+// Returns the number of cost evaluations; x is left at the best point found, cost its cost.
+int polish_1d(ceres::Problem& problem, double& x, double lo, double hi, double& cost) {
+  ceres::Problem::EvaluateOptions eo;
+  eo.parameter_blocks = {&x};
+  eo.num_threads = 1;
+  int evaluations = 0;
+  auto eval = [&](double at, double& c, double& g) {
+    x = at;
+    std::vector<double> gradient;
+    ++evaluations;
+    const bool ok = problem.Evaluate(eo, &c, nullptr, &gradient, nullptr);
+    g = ok && !gradient.empty() ? gradient[0] : 0.0;
+    return ok && std::isfinite(c) && std::isfinite(g);
+  };
+  double xb = x, cb = 0.0, gb = 0.0;
+  if (!eval(xb, cb, gb) || gb == 0.0) {
+    x = xb;
+    return evaluations;
+  }
+  cost = cb;
+  // A probe a little downhill gives the first secant.
+  double xa = std::clamp(xb - std::copysign(1e-4, gb), lo, hi), ca = 0.0, ga = 0.0;
+  if (xa == xb || !eval(xa, ca, ga)) {
+    x = xb;
+    return evaluations;
+  }
+  if (ca < cb) {
+    std::swap(xa, xb);
+    std::swap(ca, cb);
+    std::swap(ga, gb);
+  }
+  for (int step = 0; step < 50; ++step) {
+    const double curvature = (gb - ga) / (xb - xa);
+    // Downhill from xb; where the secant curvature is not positive the valley is concave or flat
+    // there, so step on downhill by twice the last step instead.
+    double xn = curvature > 0.0 ? xb - gb / curvature
+                                : xb - std::copysign(2.0 * std::abs(xb - xa), gb);
+    // Secant extrapolation can run far on a nearly flat gradient: at most one e-fold of alpha.
+    xn = std::clamp(xn, std::max(lo, xb - 1.0), std::min(hi, xb + 1.0));
+    if (xn == xb) break;
+    double cn = 0.0, gn = 0.0;
+    bool ok = eval(xn, cn, gn);
+    for (int back = 0; back < 30 && (!ok || cn > cb); ++back) {
+      xn = 0.5 * (xn + xb);
+      ok = eval(xn, cn, gn);
+    }
+    if (!ok || cn > cb) break;
+    xa = xb;
+    ga = gb;
+    xb = xn;
+    cb = cn;
+    gb = gn;
+    if (std::abs(xb - xa) <= 1e-10 * (1.0 + std::abs(xb))) break;
+  }
+  x = xb;
+  cost = cb;
+  return evaluations;
+}
+
+// Adapters that expose only the free parameter blocks, so the Jets carry only the derivatives
+// the fit needs (one instead of three with alpha alone: the common case, and the cheapest).
+struct FreeAlpha {
+  detail::LogResidual res;
+  template <class T>
+  bool operator()(const T* log_alpha, T* r) const {
+    const T fixed(0.0);  // eta is unused without fit_eta; log scale 0 is scale 1
+    return res(log_alpha, &fixed, &fixed, r);
+  }
+};
+struct FreeAlphaEta {
+  detail::LogResidual res;
+  template <class T>
+  bool operator()(const T* log_alpha, const T* eta, T* r) const {
+    const T log_scale(0.0);
+    return res(log_alpha, eta, &log_scale, r);
+  }
+};
+struct FreeAlphaScale {
+  detail::LogResidual res;
+  template <class T>
+  bool operator()(const T* log_alpha, const T* log_scale, T* r) const {
+    const T eta(0.0);  // unused without fit_eta
+    return res(log_alpha, &eta, log_scale, r);
+  }
+};
+
+struct Parameters {
+  double log_alpha = 0.0, eta = 1.51, log_scale = 0.0;
+  bool fit_eta = false, fit_scale = false;
+  std::vector<double*> free() {
+    std::vector<double*> b{&log_alpha};
+    if (fit_eta) b.push_back(&eta);
+    if (fit_scale) b.push_back(&log_scale);
+    return b;
+  }
+};
+
+void add_residual(ceres::Problem& problem, const detail::LogResidual& res,
+                  ceres::LossFunction* loss, Parameters& p) {
+  if (p.fit_eta && p.fit_scale) {
+    problem.AddResidualBlock(
+        new ceres::AutoDiffCostFunction<detail::LogResidual, 1, 1, 1, 1>(
+            new detail::LogResidual(res)),
+        loss, &p.log_alpha, &p.eta, &p.log_scale);
+  } else if (p.fit_eta) {
+    problem.AddResidualBlock(
+        new ceres::AutoDiffCostFunction<FreeAlphaEta, 1, 1, 1>(new FreeAlphaEta{res}), loss,
+        &p.log_alpha, &p.eta);
+  } else if (p.fit_scale) {
+    problem.AddResidualBlock(
+        new ceres::AutoDiffCostFunction<FreeAlphaScale, 1, 1, 1>(new FreeAlphaScale{res}), loss,
+        &p.log_alpha, &p.log_scale);
+  } else {
+    problem.AddResidualBlock(new ceres::AutoDiffCostFunction<FreeAlpha, 1, 1>(new FreeAlpha{res}),
+                             loss, &p.log_alpha);
+  }
+}
+
 }  // namespace
 
 std::string to_string(Distribution distribution) {
@@ -101,6 +224,9 @@ std::optional<std::string> FitOptions::validate() const {
     return "incidence_tolerance must be finite and > 0 (rad)";
   if (!std::isfinite(incidence)) return "incidence must be finite (rad)";
   if (max_iterations < 1) return "max_iterations must be >= 1";
+  if (!(function_tolerance > 0.0 && function_tolerance < 1.0) ||
+      !(parameter_tolerance > 0.0 && parameter_tolerance < 1.0))
+    return "function_tolerance and parameter_tolerance must be in (0, 1) (e.g. 1e-12, 1e-10)";
   if (aperture == ApertureModel::averaged) {
     if (auto why = gonio::analysis::validate(aperture_options)) return "aperture_options: " + *why;
     if (fit_eta)
@@ -136,9 +262,10 @@ std::vector<double> start_values(Distribution distribution, const FitOptions& o)
 
 std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
                                                    Distribution distribution, bool fit_eta,
-                                                   const ApertureRule* rule) {
+                                                   const ApertureRule* rule, LossKind loss,
+                                                   double loss_scale) {
   return std::make_unique<ceres::AutoDiffCostFunction<detail::LogResidual, 1, 1, 1, 1>>(
-      new detail::LogResidual(sample, distribution, fit_eta, rule));
+      new detail::LogResidual(sample, distribution, fit_eta, rule, loss, loss_scale));
 }
 
 std::vector<MeasuredSample> select_samples(const std::vector<MeasuredSample>& samples,
@@ -178,9 +305,12 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     return r;
   }
   const auto [alpha_lo, alpha_hi] = alpha_bounds(distribution, o);
-  double log_alpha = 0.0;
-  double eta = 1.51;
-  double log_scale = 0.0;
+  Parameters params;
+  params.fit_eta = o.fit_eta;
+  params.fit_scale = o.fit_scale;
+  double& log_alpha = params.log_alpha;
+  double& eta = params.eta;
+  double& log_scale = params.log_scale;
   if (o.fit_eta) {
     // Start eta at the data's own glass index, clamped into the bounds.
     double glass = 0.0;
@@ -188,9 +318,9 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     eta = std::clamp(glass, o.eta_min, o.eta_max);
   }
 
-  ceres::Problem::Options po;
-  po.loss_function_ownership = ceres::DO_NOT_TAKE_OWNERSHIP;
-  ceres::Problem problem(po);
+  ceres::Problem problem;
+  // The loss is folded into the residual (fit_residual.hpp), so Ceres sees plain least squares;
+  // `loss` is kept for the covariance weights rho'(r^2) only.
   std::unique_ptr<ceres::LossFunction> loss;
   if (o.loss == LossKind::huber) loss = std::make_unique<ceres::HuberLoss>(o.loss_scale);
   if (o.loss == LossKind::cauchy) loss = std::make_unique<ceres::CauchyLoss>(o.loss_scale);
@@ -198,30 +328,30 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   residuals.reserve(selected.size());
   for (const auto& s : selected) {
     residuals.emplace_back(s, distribution, o.fit_eta);
-    problem.AddResidualBlock(make_residual(s, distribution, o.fit_eta).release(), loss.get(),
-                             &log_alpha, &eta, &log_scale);
+    add_residual(problem,
+                 detail::LogResidual(s, distribution, o.fit_eta, nullptr, o.loss, o.loss_scale),
+                 nullptr, params);
   }
   problem.SetParameterLowerBound(&log_alpha, 0, std::log(alpha_lo));
   problem.SetParameterUpperBound(&log_alpha, 0, std::log(alpha_hi));
   if (o.fit_eta) {
     problem.SetParameterLowerBound(&eta, 0, o.eta_min);
     problem.SetParameterUpperBound(&eta, 0, o.eta_max);
-  } else {
-    problem.SetParameterBlockConstant(&eta);
   }
   if (o.fit_scale) {
     problem.SetParameterLowerBound(&log_scale, 0, std::log(o.scale_min));
     problem.SetParameterUpperBound(&log_scale, 0, std::log(o.scale_max));
-  } else {
-    problem.SetParameterBlockConstant(&log_scale);
   }
 
   ceres::Solver::Options so;
   so.linear_solver_type = ceres::DENSE_QR;
   so.max_num_iterations = o.max_iterations;
-  so.function_tolerance = 1e-12;
-  so.gradient_tolerance = 1e-12;
-  so.parameter_tolerance = 1e-10;
+  so.trust_region_strategy_type =
+      o.trust_region == FitOptions::TrustRegion::dogleg ? ceres::DOGLEG : ceres::LEVENBERG_MARQUARDT;
+  so.use_nonmonotonic_steps = o.nonmonotonic_steps;
+  so.function_tolerance = o.function_tolerance;
+  so.gradient_tolerance = 1e-3 * o.function_tolerance;
+  so.parameter_tolerance = o.parameter_tolerance;
   so.num_threads = 1;  // the library starts no threads (design.md)
   so.logging_type = ceres::SILENT;
   so.minimizer_progress_to_stdout = false;
@@ -241,8 +371,13 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     r.time_seconds += summary.total_time_in_seconds;
     if (summary.termination_type == ceres::FAILURE || !std::isfinite(summary.final_cost))
       continue;
-    if (summary.final_cost < best_cost) {
-      best_cost = summary.final_cost;
+    double final_cost = summary.final_cost;
+    if (k == 1) {
+      r.polish_evaluations +=
+          polish_1d(problem, log_alpha, std::log(alpha_lo), std::log(alpha_hi), final_cost);
+    }
+    if (final_cost < best_cost) {
+      best_cost = final_cost;
       best[0] = log_alpha;
       best[1] = eta;
       best[2] = log_scale;
@@ -277,21 +412,20 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
       }
       return std::nullopt;
     };
-    ceres::Problem averaged(po);
+    ceres::Problem averaged;
     residuals.clear();
     for (std::size_t i = 0; i < selected.size(); ++i) {
       residuals.emplace_back(selected[i], distribution, false, &rules[i]);
-      averaged.AddResidualBlock(make_residual(selected[i], distribution, false, &rules[i]).release(),
-                                loss.get(), &log_alpha, &eta, &log_scale);
+      add_residual(averaged,
+                   detail::LogResidual(selected[i], distribution, false, &rules[i], o.loss,
+                                       o.loss_scale),
+                   nullptr, params);
     }
     averaged.SetParameterLowerBound(&log_alpha, 0, std::log(alpha_lo));
     averaged.SetParameterUpperBound(&log_alpha, 0, std::log(alpha_hi));
-    averaged.SetParameterBlockConstant(&eta);
     if (o.fit_scale) {
       averaged.SetParameterLowerBound(&log_scale, 0, std::log(o.scale_min));
       averaged.SetParameterUpperBound(&log_scale, 0, std::log(o.scale_max));
-    } else {
-      averaged.SetParameterBlockConstant(&log_scale);
     }
     bool settled = false;
     double rule_alpha = std::exp(log_alpha);
@@ -335,8 +469,7 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   // Statistics without the loss, from the same residual code in double.
   double chi2 = 0.0, log2sum = 0.0;
   for (const auto& res : residuals) {
-    double rk = 0.0;
-    res(&log_alpha, &eta, &log_scale, &rk);
+    const double rk = res.raw(&log_alpha, &eta, &log_scale);
     chi2 += rk * rk;
     const double lk = rk / res.inv_relative;
     log2sum += lk * lk;
@@ -369,29 +502,25 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     return r;
   }
 
-  // Covariance of the free parameters at the optimum, (J^T W J)^-1 with W the robust loss's
-  // weights rho'(r_k^2) at the optimum (the reweighting the robust fit converged to). Not
-  // Ceres' own robustified Jacobian: its second-order (Triggs) correction shrinks J for every
-  // residual of a sigma or more and so inflates sigma for perfectly good data.
+  // Covariance of the free parameters at the optimum, (J^T W J)^-1 with J the Jacobian of the
+  // raw residuals and W the robust loss's weights rho'(r_k^2) there (the reweighting the robust
+  // fit converged to; outliers carry little information). Not the Jacobian of the folded
+  // residuals, whose Gauss-Newton curvature is not the information of the data.
   ceres::Problem cov_problem;
   for (std::size_t i = 0; i < selected.size(); ++i) {
     double w = 1.0;
     if (loss) {
-      double rk = 0.0, rho[3] = {0.0, 0.0, 0.0};
-      residuals[i](&log_alpha, &eta, &log_scale, &rk);
+      const double rk = residuals[i].raw(&log_alpha, &eta, &log_scale);
+      double rho[3] = {0.0, 0.0, 0.0};
       loss->Evaluate(rk * rk, rho);
       w = rho[1];
     }
     const ApertureRule* rule = rules.empty() ? nullptr : &rules[i];
-    cov_problem.AddResidualBlock(make_residual(selected[i], distribution, o.fit_eta, rule).release(),
-                                 new ceres::ScaledLoss(nullptr, w, ceres::TAKE_OWNERSHIP),
-                                 &log_alpha, &eta, &log_scale);
+    add_residual(cov_problem, detail::LogResidual(selected[i], distribution, o.fit_eta, rule),
+                 new ceres::ScaledLoss(nullptr, w, ceres::TAKE_OWNERSHIP), params);
   }
-  if (!o.fit_eta) cov_problem.SetParameterBlockConstant(&eta);
-  if (!o.fit_scale) cov_problem.SetParameterBlockConstant(&log_scale);
-  std::vector<const double*> blocks{&log_alpha};
-  if (o.fit_eta) blocks.push_back(&eta);
-  if (o.fit_scale) blocks.push_back(&log_scale);
+  std::vector<const double*> blocks;
+  for (double* b : params.free()) blocks.push_back(b);
   ceres::Covariance::Options co;
   co.algorithm_type = ceres::DENSE_SVD;
   co.null_space_rank = 0;  // a singular J^T J is refused rather than pseudo-inverted

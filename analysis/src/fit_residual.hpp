@@ -21,7 +21,34 @@ T safe_log(const T& f) {
   return log(f);
 }
 
-// r = (log(scale f_model) - log f) / (sigma / f), parameters {log alpha, eta, log scale}.
+// The robust loss folded into the residual: r' = sign(r) sqrt(rho(r^2)), so that plain least
+// squares on r' has exactly the cost 1/2 sum rho(r^2) and its gradient, while the Gauss-Newton
+// model of each term stays quadratic in r'. (Ceres' own loss handling falls back to plain
+// reweighting, H = rho' J^T J, wherever rho'' < 0 - all of Cauchy - which overestimates the
+// curvature of residuals deep in the loss's tail by ~log(r^2/a^2): a wrong model, whose residuals
+// all lie there, then crawls to its optimum in hundreds of tiny steps.)
+template <class T>
+T robust_residual(const T& r, LossKind loss, double a) {
+  using std::abs;
+  using std::log1p;
+  using std::sqrt;
+  if (loss == LossKind::none) return r;
+  const double a2 = a * a;
+  const T s = r * r;
+  if (loss == LossKind::cauchy) {
+    // rho(s) = a^2 log(1 + s/a^2): r' = r sqrt(log1p(x)/x), x = s/a^2. Below x = 1e-8 the series
+    // 1 - x/2 is exact in double and avoids 0/0 at r = 0.
+    const T x = s / T(a2);
+    const T g = x < T(1e-8) ? T(1) - T(0.5) * x : log1p(x) / x;
+    return r * sqrt(g);
+  }
+  // Huber: rho(s) = s for s <= a^2, else 2 a sqrt(s) - a^2.
+  if (!(s > T(a2))) return r;
+  return r * sqrt(T(2.0 * a) / abs(r) - T(a2) / s);
+}
+
+// r = (log(scale f_model) - log f) / (sigma / f), parameters {log alpha, eta, log scale}; the
+// call operator returns it through robust_residual.
 struct LogResidual {
   Vec3d wi, wo;
   double eta_i = 1.0, eta_t = 1.0;
@@ -31,9 +58,12 @@ struct LogResidual {
   bool fit_eta = false;
   bool glass_is_i = false;  // the fitted eta replaces eta_i (else eta_t)
   const ApertureRule* rule = nullptr;  // aperture average through this rule (eta fixed)
+  LossKind loss = LossKind::none;
+  double loss_scale = 1.0;
 
   LogResidual(const MeasuredSample& s, Distribution d, bool fit_eta_,
-              const ApertureRule* rule_ = nullptr)
+              const ApertureRule* rule_ = nullptr, LossKind loss_ = LossKind::none,
+              double loss_scale_ = 1.0)
       : wi(s.wi),
         wo(s.wo),
         eta_i(s.eta_i),
@@ -43,7 +73,9 @@ struct LogResidual {
         distribution(d),
         fit_eta(fit_eta_),
         glass_is_i(s.eta_i > s.eta_t),
-        rule(rule_) {}
+        rule(rule_),
+        loss(loss_),
+        loss_scale(loss_scale_) {}
 
   template <class T>
   T log_model(const T* log_alpha, const T* eta, const T* log_scale) const {
@@ -63,9 +95,14 @@ struct LogResidual {
   }
 
   template <class T>
+  T raw(const T* log_alpha, const T* eta, const T* log_scale) const {
+    return (log_model(log_alpha, eta, log_scale) - T(log_value)) * T(inv_relative);
+  }
+
+  template <class T>
   bool operator()(const T* log_alpha, const T* eta, const T* log_scale, T* r) const {
     using std::isfinite;
-    r[0] = (log_model(log_alpha, eta, log_scale) - T(log_value)) * T(inv_relative);
+    r[0] = robust_residual(raw(log_alpha, eta, log_scale), loss, loss_scale);
     return isfinite(r[0]);
   }
 };

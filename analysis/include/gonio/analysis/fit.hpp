@@ -95,7 +95,13 @@ struct FitOptions {
   double aperture_rebuild_tolerance = 0.02;  // relative change of alpha that rebuilds the rules
   int aperture_max_rebuilds = 10;
 
-  int max_iterations = 200;
+  // Solver settings (Ceres' trust-region minimiser; "fit cost against error" varies these).
+  enum class TrustRegion { levenberg_marquardt, dogleg };
+  TrustRegion trust_region = TrustRegion::levenberg_marquardt;
+  int max_iterations = 25;  // LM iterations per start (then the 1-D polish, see ModelFit)
+  double function_tolerance = 1e-12;  // relative cost change that ends a solve
+  double parameter_tolerance = 1e-10;  // relative step that ends a solve
+  bool nonmonotonic_steps = false;
   // Scale sigma by sqrt(2 cost / (N - k)) when that exceeds 1 (Birge ratio, on the robust cost):
   // a model that does not fit to within the stated uncertainties gets an honestly larger sigma.
   bool inflate_sigma_by_chi2 = true;
@@ -119,7 +125,7 @@ struct ModelFit {
   std::optional<ApertureOptions> aperture;  // set when the aperture-averaged model was fitted
   int aperture_rebuilds = 0;  // times the per-sample rules were rebuilt at a new alpha
 
-  double cost = 0.0;  // Ceres final cost: 1/2 sum rho(r^2), robust loss included
+  double cost = 0.0;  // final cost 1/2 sum rho(r^2), robust loss included (rho(s) = s without)
   double chi2 = 0.0;  // sum r^2 without the loss
   double reduced_chi2 = 0.0;  // chi2 / (samples - free parameters)
   double residual_rms = 0.0;  // sqrt(mean r^2), in units of sigma
@@ -129,8 +135,11 @@ struct ModelFit {
   int iterations = 0;  // of the best start
   int iterations_total = 0;  // over all starts
   int starts_run = 0;
+  // With alpha the only free parameter each start ends with secant steps on the gradient
+  // (superlinear where LM crawls: a poorly fitting model); their cost evaluations, all starts.
+  int polish_evaluations = 0;
   double start_alpha = 0.0;  // the start that won
-  double time_seconds = 0.0;  // over all starts and the covariance
+  double time_seconds = 0.0;  // Ceres' solver time over all starts (not the polish, covariance)
   std::string termination;  // Ceres' termination type and message, best start
   std::size_t samples_used = 0;
 };
@@ -179,11 +188,14 @@ std::vector<MeasuredSample> select_samples(const std::vector<MeasuredSample>& sa
 
 // The log-space residual of one sample as a Ceres cost function (automatic differentiation),
 // parameter blocks {log alpha, eta, log scale}, each of size 1. With a rule, the model is the
-// aperture average through that rule (which must outlive the cost function; eta fixed).
-// Exposed for gradient checks.
+// aperture average through that rule (which must outlive the cost function; eta fixed). With a
+// loss, the residual returned is sign(r) sqrt(rho(r^2)) (the loss folded in: its square is the
+// robust cost). Exposed for gradient checks.
 std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
                                                    Distribution distribution, bool fit_eta,
-                                                   const ApertureRule* rule = nullptr);
+                                                   const ApertureRule* rule = nullptr,
+                                                   LossKind loss = LossKind::none,
+                                                   double loss_scale = 1.0);
 
 // Log-spaced starting values of the fitted parameter (alpha, or Phong's exponent).
 std::vector<double> start_values(Distribution distribution, const FitOptions& options);

@@ -1,0 +1,157 @@
+// The fitting stage against a peer (issue 6, "Error against run time"): the same log-space
+// residuals, point model, GGX + Beckmann + Phong, the same starts, bounds and Cauchy loss, fitted
+// by gonio::analysis::fit (Ceres, automatic derivatives) and by scipy.optimize.least_squares
+// (bench/fit_scipy.py, finite-difference Jacobian) on the same 1000 samples, which this program
+// writes to a CSV. Prints the final cost and alpha of each model side by side and the time ratio.
+// Timing: std::chrono::steady_clock around the whole three-model fit (median of repeats) here,
+// time.perf_counter around the three models' multi-start loops in Python (CSV loading excluded).
+//
+// usage: bench_fit [CSV path (default /tmp/gonio_bench_fit.csv)] [repeats (default 5)]
+#include <algorithm>
+#include <chrono>
+#include <cmath>
+#include <cstdio>
+#include <filesystem>
+#include <map>
+#include <numbers>
+#include <random>
+#include <sstream>
+#include <string>
+#include <vector>
+
+#include "gonio/analysis/fit.hpp"
+
+namespace {
+
+namespace ga = gonio::analysis;
+using Clock = std::chrono::steady_clock;
+constexpr double kDeg = std::numbers::pi / 180.0;
+
+// 1000 usable samples: light from air at 0/30/60/80 deg, detector in the glass at theta_t in
+// [-85, 85] deg and azimuth 0 or 45 deg, GGX 0.394 truth with 3 % log-normal noise.
+std::vector<ga::MeasuredSample> make_data(std::size_t count) {
+  const ga::Microfacet<double> truth{ga::Distribution::ggx, 0.394};
+  std::mt19937 rng(2007);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::vector<ga::MeasuredSample> usable;
+  for (double inc : {0.0, 30.0, 60.0, 80.0})
+    for (double phi : {0.0, 45.0})
+      for (double t = -85.0; t <= 85.0; t += 0.25) {
+        ga::MeasuredSample s;
+        s.wi = {std::sin(inc * kDeg), 0.0, std::cos(inc * kDeg)};
+        s.wo = {-std::sin(t * kDeg) * std::cos(phi * kDeg), -std::sin(t * kDeg) * std::sin(phi * kDeg),
+                -std::cos(t * kDeg)};
+        s.incidence = inc * kDeg;
+        const double f = ga::bsdf(truth, s.wi, s.wo, s.eta_i, s.eta_t);
+        if (!(f > 1e-6)) continue;  // under a realistic floor: not a measurement
+        s.value = f * std::exp(0.03 * normal(rng));
+        s.sigma = 0.03 * s.value;
+        usable.push_back(s);
+      }
+  std::vector<ga::MeasuredSample> out;
+  for (std::size_t k = 0; k < count; ++k) out.push_back(usable[k * usable.size() / count]);
+  return out;
+}
+
+void write_csv(const std::string& path, const std::vector<ga::MeasuredSample>& data) {
+  std::FILE* f = std::fopen(path.c_str(), "w");
+  if (f == nullptr) {
+    std::fprintf(stderr, "bench_fit: cannot write %s\n", path.c_str());
+    std::exit(1);
+  }
+  std::fprintf(f, "wix,wiy,wiz,wox,woy,woz,eta_i,eta_t,value,sigma\n");
+  for (const auto& s : data)
+    std::fprintf(f, "%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g,%.17g\n", s.wi.x,
+                 s.wi.y, s.wi.z, s.wo.x, s.wo.y, s.wo.z, s.eta_i, s.eta_t, s.value, s.sigma);
+  std::fclose(f);
+}
+
+struct PeerResult {
+  double alpha = 0, cost = 0, seconds = 0;
+  long evaluations = 0;
+};
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  const std::string csv = argc > 1 ? argv[1] : "/tmp/gonio_bench_fit.csv";
+  const int repeats = argc > 2 ? std::max(1, std::atoi(argv[2])) : 5;
+  const auto data = make_data(1000);
+  write_csv(csv, data);
+
+  ga::FitOptions options;
+  options.selection = ga::FitOptions::Selection::all;
+  options.loss = ga::LossKind::cauchy;
+  options.loss_scale = 3.0;
+
+  std::vector<double> walls;
+  ga::FitReport report;
+  for (int k = 0; k < repeats; ++k) {
+    const auto t0 = Clock::now();
+    report = ga::fit(data, options);
+    walls.push_back(std::chrono::duration<double>(Clock::now() - t0).count());
+  }
+  std::sort(walls.begin(), walls.end());
+  const double ceres_wall = walls[walls.size() / 2];
+  if (report.refusal) {
+    std::fprintf(stderr, "bench_fit: fit refused: %s\n", report.refusal->c_str());
+    return 1;
+  }
+
+  // The same models, bounds and starts for the peer.
+  std::ostringstream cmd;
+  const auto script = std::filesystem::path(__FILE__).parent_path() / "fit_scipy.py";
+  cmd << "/usr/bin/python3 " << script.string() << " " << csv << " " << options.loss_scale;
+  for (ga::Distribution d : options.models) {
+    const bool phong = d == ga::Distribution::phong;
+    const double lo =
+        phong ? std::max(options.phong_min_exponent, ga::phong_from_beckmann(options.alpha_max))
+              : options.alpha_min;
+    const double hi = phong ? ga::phong_from_beckmann(options.alpha_min) : options.alpha_max;
+    cmd << " " << ga::to_string(d) << ":" << lo << ":" << hi << ":";
+    const auto starts = ga::start_values(d, options);
+    for (std::size_t k = 0; k < starts.size(); ++k) cmd << (k ? "," : "") << starts[k];
+  }
+  std::map<std::string, PeerResult> peer;
+  double peer_total = 0.0;
+  std::FILE* pipe = popen(cmd.str().c_str(), "r");
+  if (pipe == nullptr) {
+    std::fprintf(stderr, "bench_fit: cannot run %s\n", cmd.str().c_str());
+    return 1;
+  }
+  char line[512];
+  while (std::fgets(line, sizeof line, pipe) != nullptr) {
+    char model[32];
+    PeerResult r;
+    if (std::sscanf(line, "RESULT %31s %lf %lf %lf %ld", model, &r.alpha, &r.cost, &r.seconds,
+                    &r.evaluations) == 5)
+      peer[model] = r;
+    std::sscanf(line, "TOTAL %lf", &peer_total);
+  }
+  const int status = pclose(pipe);
+  if (status != 0 || peer.size() != options.models.size()) {
+    std::fprintf(stderr, "bench_fit: the scipy peer failed (status %d): %s\n", status,
+                 cmd.str().c_str());
+    return 1;
+  }
+
+  std::printf("Fit of %zu samples (GGX 0.394 truth, 3 %% noise, 0/30/60/80 deg, point model, "
+              "Cauchy 3, %d starts per model)\n",
+              data.size(), options.starts);
+  std::printf("%-9s %12s %16s %10s %8s | %12s %16s %10s %8s\n", "model", "ceres alpha",
+              "ceres cost", "solver ms", "iters", "scipy alpha", "scipy cost", "ms", "nfev");
+  for (std::size_t k = 0; k < report.fits.size(); ++k) {
+    const auto& f = report.fits[k];
+    const auto& p = peer[ga::to_string(f.distribution)];
+    std::printf("%-9s %12.6g %16.10g %10.2f %8d | %12.6g %16.10g %10.2f %8ld%s\n",
+                ga::to_string(f.distribution).c_str(), f.alpha, f.cost, 1e3 * f.time_seconds,
+                f.iterations_total, p.alpha, p.cost, 1e3 * p.seconds, p.evaluations,
+                f.ok ? "" : "  (ceres refused)");
+  }
+  std::printf("three-model fit, wall: ceres %.2f ms (median of %d, one thread), scipy %.2f ms; "
+              "ratio scipy/ceres %.1fx\n",
+              1e3 * ceres_wall, repeats, 1e3 * peer_total, peer_total / ceres_wall);
+  std::printf("best model (AIC): %s; %s\n",
+              report.best ? ga::to_string(*report.best).c_str() : "none", report.comparison.c_str());
+  return 0;
+}

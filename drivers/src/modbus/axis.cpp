@@ -140,7 +140,6 @@ Status ModbusAxis::configure(const AxisSettings& settings) {
   soft_min_steps_ = static_cast<std::int32_t>(std::ceil(settings.soft_min * spr));
   soft_max_steps_ = static_cast<std::int32_t>(std::floor(settings.soft_max * spr));
   backlash_steps_ = static_cast<std::int32_t>(std::lround(settings.backlash * spr));
-  window_steps_ = window;
   leg_ = Leg::idle;
   configured_ = true;
   return ok_status();
@@ -161,7 +160,6 @@ Status ModbusAxis::start_leg(std::int32_t steps) {
   const auto words = encode_i32(steps, profile_.word_order);
   if (auto st = link_->write_registers(unit_, profile_.target, words); !st) return st;
   if (auto st = command(ControlCode::move, "move"); !st) return st;
-  leg_target_ = steps;
   return ok_status();
 }
 
@@ -216,10 +214,12 @@ Result<AxisState> ModbusAxis::poll() {
   DecodedStatus d = *decoded;
   if (leg_ != Leg::idle) {
     const bool faulted = d.state.faults.any() || d.fault_latched || d.rebooted;
-    // One step of slack over the window: the encoder may read a step off the controller's check.
-    const bool arrived = !d.state.moving && d.state.in_position &&
-                         std::abs(static_cast<long long>(d.position_steps) - leg_target_) <=
-                             static_cast<long long>(window_steps_) + 1;
+    // The controller sets `moving` before it acknowledges CONTROL = 1, so a stopped axis after a
+    // leg was commanded has finished that leg. The take-up leg only has to be passed: with the
+    // play on the other side the encoder may read up to one backlash off its target there, so
+    // its in-position bit is not required; the final leg must be in position.
+    const bool arrived =
+        !d.state.moving && (leg_ == Leg::take_up || d.state.in_position);
     if (faulted) {
       leg_ = Leg::idle;  // the controller stopped the axis; the rest of the sequence is void
     } else if (arrived && leg_ == Leg::take_up) {

@@ -207,4 +207,4 @@ TEST_P(ModbusSim, LimitTripStopsTheAxisAndIsReported) {
 }
 
 INSTANTIATE_TEST_SUITE_P(TcpAndRtu, ModbusSim, ::testing::Values(false, true),
-                         [](const auto& info) { return info.param ? "rtu" : "tcp"; });
+                         [](const auto& param_info) { return param_info.param ? "rtu" : "tcp"; });

@@ -74,9 +74,8 @@ class ModbusAxis final : public Axis {
   std::optional<ControllerIdentity> identity_;
   DecodedStatus last_;
   Leg leg_ = Leg::idle;
-  std::int32_t leg_target_ = 0;
   std::int32_t final_target_ = 0;
-  std::int32_t soft_min_steps_ = 0, soft_max_steps_ = 0, backlash_steps_ = 0, window_steps_ = 0;
+  std::int32_t soft_min_steps_ = 0, soft_max_steps_ = 0, backlash_steps_ = 0;
 };
 
 }  // namespace gonio::drivers::modbus

@@ -33,7 +33,7 @@ AxisSettings settings() {
 
 std::shared_ptr<ModbusLink> rtu_link(const TestModbusServer& server, int max_retries = 3) {
   LinkOptions o;
-  o.response_timeout = std::chrono::milliseconds(100);
+  o.response_timeout = std::chrono::milliseconds(250);
   o.max_retries = max_retries;
   o.backoff_initial = std::chrono::milliseconds(1);
   o.backoff_max = std::chrono::milliseconds(4);

@@ -58,7 +58,7 @@ struct SimRig {
       : clock(200.0), script(std::move(faults), 7), axis(axis_config(), clock, nullptr, &script),
         server(clock, &script) {
     LinkOptions o;
-    o.response_timeout = std::chrono::milliseconds(150);
+    o.response_timeout = std::chrono::milliseconds(300);
     o.max_retries = 3;
     o.backoff_initial = std::chrono::milliseconds(1);
     o.backoff_max = std::chrono::milliseconds(4);

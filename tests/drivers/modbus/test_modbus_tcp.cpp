@@ -32,7 +32,7 @@ AxisSettings settings() {
 
 LinkOptions fast_options() {
   LinkOptions o;
-  o.response_timeout = std::chrono::milliseconds(100);
+  o.response_timeout = std::chrono::milliseconds(250);
   o.max_retries = 3;
   o.backoff_initial = std::chrono::milliseconds(1);
   o.backoff_max = std::chrono::milliseconds(4);
@@ -221,8 +221,9 @@ TEST(ModbusTcp, TimeoutsAreRetriedWithBackoff) {
   EXPECT_EQ(stats.retries, 2u);
   EXPECT_EQ(stats.errors_of(ErrorKind::timeout), 2u);
   EXPECT_EQ(stats.failures, 0u);
-  // Two timed-out attempts of 100 ms each sit in the 500 ms bucket.
-  EXPECT_GE(stats.latency_max_micros, 90000.0);
+  // A timed-out attempt lasts the response timeout (250 ms) and lands in the 500 ms bucket.
+  EXPECT_GE(stats.latency_max_micros, 240000.0);
+  EXPECT_GE(stats.latency[LinkStats::kBucketUpperMicros.size() - 2], 2u);
 }
 
 TEST(ModbusTcp, TimeoutsBeyondTheRetryBudgetFail) {

@@ -5,7 +5,7 @@
 #include <modbus/modbus.h>
 #include <netinet/in.h>
 #include <netinet/tcp.h>
-#include <sys/select.h>
+#include <poll.h>
 #include <sys/socket.h>
 #include <termios.h>
 #include <unistd.h>
@@ -194,18 +194,12 @@ void serve_tcp(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript
                const ModbusServerOptions& options, const std::atomic<bool>& stopping) {
   std::uint8_t request[MODBUS_TCP_MAX_ADU_LENGTH];
   while (!stopping.load()) {
-    fd_set readable;
-    FD_ZERO(&readable);
-    FD_SET(l.listen_fd, &readable);
-    int highest = l.listen_fd;
-    for (int fd : l.clients) {
-      FD_SET(fd, &readable);
-      highest = std::max(highest, fd);
-    }
-    timeval timeout{0, poll_interval_us};
-    const int ready = ::select(highest + 1, &readable, nullptr, nullptr, &timeout);
+    std::vector<pollfd> fds;
+    fds.push_back({l.listen_fd, POLLIN, 0});
+    for (int fd : l.clients) fds.push_back({fd, POLLIN, 0});
+    const int ready = ::poll(fds.data(), fds.size(), poll_interval_us / 1000);
     if (ready <= 0) continue;  // timeout (check stop) or EINTR
-    if (FD_ISSET(l.listen_fd, &readable)) {
+    if (fds[0].revents & POLLIN) {
       const int fd = ::accept4(l.listen_fd, nullptr, nullptr, SOCK_CLOEXEC);
       if (fd >= 0) {
         const int one = 1;
@@ -215,8 +209,9 @@ void serve_tcp(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript
       }
     }
     std::vector<int> closed;
-    for (int fd : l.clients) {
-      if (!FD_ISSET(fd, &readable)) continue;
+    for (std::size_t i = 1; i < fds.size(); ++i) {
+      if (!(fds[i].revents & (POLLIN | POLLHUP | POLLERR))) continue;
+      const int fd = fds[i].fd;
       modbus_set_socket(l.ctx, fd);
       const int length = modbus_receive(l.ctx, request);
       // -1: the peer closed, a broken frame or a stalled partial frame: the connection is done.

@@ -130,9 +130,7 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
       instrument_config(rig_.detector, rig_.simulator, "SIM0001"), clock_, faults_,
       [this] { return true_current(); }, nullptr, options_.seed * 7919 + 1);
   detector_io_ = start_instrument(*detector_, rig_.detector);
-  served_.detector.endpoint =
-      rig_.detector.transport == protocol::DetectorTransport::serial ? detector_io_.pty_path
-                                                                     : detector_io_.tcp_endpoint;
+  served_.detector.endpoint = served_endpoint(rig_.detector, detector_io_);
   if (rig_.monitor) {
     const double ratio = rig_.monitor->ratio;
     monitor_ = std::make_unique<SimDetector>(
@@ -140,10 +138,19 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
         [this, ratio] { return ratio * optics_->source_power(clock_.now()); }, nullptr,
         options_.seed * 7919 + 2);
     monitor_io_ = start_instrument(*monitor_, rig_.monitor->instrument);
-    served_.monitor->instrument.endpoint =
-        rig_.monitor->instrument.transport == protocol::DetectorTransport::serial ? monitor_io_.pty_path
-                                                                                  : monitor_io_.tcp_endpoint;
+    served_.monitor->instrument.endpoint = served_endpoint(rig_.monitor->instrument, monitor_io_);
   }
+}
+
+// The endpoint the rig's transport reaches: the pty for serial, the port for tcp. A USBTMC
+// detector is simulated in the tests under umockdev, so its VID:PID stays as written.
+std::string RigSim::served_endpoint(const protocol::DetectorConfig& config, const Instrument& io) {
+  switch (config.transport) {
+    case protocol::DetectorTransport::serial: return io.pty_path;
+    case protocol::DetectorTransport::tcp: return io.tcp_endpoint;
+    case protocol::DetectorTransport::usbtmc: break;
+  }
+  return config.endpoint;
 }
 
 RigSim::Instrument RigSim::start_instrument(SimDetector& detector, const protocol::DetectorConfig& config) {

@@ -273,10 +273,13 @@ TEST_P(GonioSimBadArguments, ExitWithStatusTwoAndSayWhy) {
   std::string text = read_file(good);
   text.replace(text.find("speed = 30.0"), 12, "sped = 30.0");
   std::ofstream(bad) << text;
+  const std::string bad_faults = dir + "/faults.toml";
+  std::ofstream(bad_faults) << "[[fault]]\nkind = \"modbus.nonsense\"\n";
   std::vector<std::string> args = GetParam().args;
   for (auto& arg : args) {
     if (arg == "RIG") arg = good;
     if (arg == "BAD") arg = bad;
+    if (arg == "BAD_FAULTS") arg = bad_faults;
   }
   SimProcess sim(args, dir + "/stderr.txt");
   EXPECT_EQ(sim.read_line(), "");  // no ready line
@@ -294,5 +297,6 @@ INSTANTIATE_TEST_SUITE_P(
                       BadArguments{"bad_model", {"--rig", "RIG", "--sample-model", "lambert"}, "--sample-model"},
                       BadArguments{"bad_time_scale", {"--rig", "RIG", "--time-scale", "-3"}, "--time-scale"},
                       BadArguments{"unknown_option", {"--rig", "RIG", "--speed", "3"}, "--speed"},
-                      BadArguments{"bad_alpha", {"--rig", "RIG", "--alpha", "0"}, "--alpha"}),
+                      BadArguments{"bad_alpha", {"--rig", "RIG", "--alpha", "0"}, "--alpha: must be a positive number"},
+                      BadArguments{"bad_fault_script", {"--rig", "RIG", "--faults", "BAD_FAULTS"}, "faults.toml"}),
     [](const ::testing::TestParamInfo<BadArguments>& param_info) { return std::string(param_info.param.title); });

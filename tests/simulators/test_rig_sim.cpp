@@ -5,7 +5,10 @@
 
 #include <gtest/gtest.h>
 
+#include <unistd.h>
+
 #include <cmath>
+#include <filesystem>
 #include <string>
 
 #include "gonio/protocol/rig.hpp"
@@ -53,6 +56,8 @@ TEST(RigSim, DetectorReadsTheGroundTruthOfThePresentPose) {
   EXPECT_EQ(sim.model(), gp::SampleModel::ggx);
   EXPECT_DOUBLE_EQ(sim.alpha(), 0.394);
   EXPECT_DOUBLE_EQ(sim.eta(), 1.51);
+  // What --write-rig writes is a valid rig file.
+  EXPECT_NO_THROW(gp::parse_rig(gp::to_toml(sim.served_rig()), "served.toml"));
 
   // Parked at home (0, 0): the detector stands in front of the source and shadows it.
   EXPECT_EQ(sim.true_current(), 0.0);
@@ -147,4 +152,39 @@ TEST(RigSim, ServesRtuAxesOnPtys) {
   EXPECT_EQ(path.rfind("/dev/pts/", 0), 0u) << path;
   EXPECT_EQ(sim.served_rig().axes[1].endpoint, path);
   EXPECT_EQ(ready["modbus_tcp"][0]["units"], nlohmann::json({1}));
+}
+
+TEST(RigSim, WrittenRigStaysValidForEveryDetectorTransport) {
+  for (const auto transport : {gp::DetectorTransport::serial, gp::DetectorTransport::usbtmc}) {
+    gp::Rig rig = rig_with_free_ports();
+    rig.detector.transport = transport;
+    rig.detector.endpoint = transport == gp::DetectorTransport::serial ? "/nonexistent-dir/detector" : "1209:0001";
+    rig.detector.baud = transport == gp::DetectorTransport::serial ? 115200 : 0;
+    gs::RigSim sim(rig, {});
+    const gp::Rig served = gp::parse_rig(gp::to_toml(sim.served_rig()), "served.toml");
+    if (transport == gp::DetectorTransport::serial) {
+      // No folder to put a link in: the pty itself.
+      EXPECT_EQ(served.detector.endpoint, sim.ready_json()["detector"]["pty"].get<std::string>());
+      EXPECT_EQ(served.detector.endpoint.rfind("/dev/pts/", 0), 0u);
+    } else {
+      EXPECT_EQ(served.detector.endpoint, "1209:0001");
+    }
+  }
+}
+
+TEST(RigSim, SerialDetectorEndpointBecomesALinkToThePty) {
+  const auto dir = std::filesystem::temp_directory_path() / ("gonio-rig-sim-" + std::to_string(::getpid()));
+  std::filesystem::create_directories(dir);
+  const std::string link = (dir / "detector").string();
+  {
+    gp::Rig rig = rig_with_free_ports();
+    rig.detector.transport = gp::DetectorTransport::serial;
+    rig.detector.endpoint = link;
+    rig.detector.baud = 115200;
+    gs::RigSim sim(rig, {});
+    EXPECT_EQ(sim.served_rig().detector.endpoint, link);
+    ASSERT_TRUE(std::filesystem::is_symlink(link));
+    EXPECT_EQ(std::filesystem::read_symlink(link).string().rfind("/dev/pts/", 0), 0u);
+  }
+  std::filesystem::remove_all(dir);
 }

@@ -79,6 +79,7 @@ class RigSim {
     std::string tcp_endpoint, pty_path;
   };
   Instrument start_instrument(SimDetector& detector, const protocol::DetectorConfig& config);
+  static std::string served_endpoint(const protocol::DetectorConfig& config, const Instrument& io);
 
   protocol::Rig rig_;
   protocol::Rig served_;

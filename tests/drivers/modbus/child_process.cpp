@@ -58,6 +58,32 @@ std::optional<std::string> ChildProcess::wait_for_line(const std::string& prefix
   }
 }
 
+std::string ChildProcess::read_all(int timeout_ms) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::milliseconds(timeout_ms);
+  for (;;) {
+    const auto left = std::chrono::duration_cast<std::chrono::milliseconds>(
+                          deadline - std::chrono::steady_clock::now()).count();
+    if (left <= 0 || stdout_fd_ < 0) break;
+    pollfd p{stdout_fd_, POLLIN, 0};
+    if (::poll(&p, 1, static_cast<int>(left)) <= 0) continue;
+    char chunk[512];
+    const ssize_t n = ::read(stdout_fd_, chunk, sizeof chunk);
+    if (n <= 0) break;
+    buffer_.append(chunk, static_cast<std::size_t>(n));
+  }
+  std::string out;
+  out.swap(buffer_);
+  return out;
+}
+
+int ChildProcess::wait() {
+  if (pid_ > 0) {
+    waitpid(pid_, &status_, 0);
+    pid_ = -1;
+  }
+  return status_;
+}
+
 int ChildProcess::stop() {
   if (pid_ > 0) {
     ::kill(pid_, SIGTERM);

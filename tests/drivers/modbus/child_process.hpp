@@ -19,7 +19,10 @@ class ChildProcess {
 
   // The first stdout line starting with `prefix`, or nullopt after `timeout_ms` or at EOF.
   std::optional<std::string> wait_for_line(const std::string& prefix, int timeout_ms);
-  int stop();  // exit status as from waitpid; idempotent
+  // All of stdout until the child closes it (or `timeout_ms` passes), then its exit status.
+  std::string read_all(int timeout_ms);
+  int wait();  // blocks until the child exits; status as from waitpid
+  int stop();  // SIGTERM (SIGKILL if it lingers), exit status as from waitpid; idempotent
   pid_t pid() const { return pid_; }
 
  private:

@@ -2,7 +2,11 @@
 // for units 1 and 2 (pymodbus_axis_server.py), started as a child process, over ONE TCP link.
 #include <gtest/gtest.h>
 
+#include <sys/wait.h>
+
+#include <fstream>
 #include <numbers>
+#include <sstream>
 
 #include "child_process.hpp"
 #include "gonio/drivers/modbus_axis.hpp"
@@ -142,4 +146,40 @@ TEST_F(ModbusPymodbus, PeerExceptionsMapToCodes) {
   ASSERT_FALSE(st.ok());
   EXPECT_EQ(st.error().native_code, 6);
   EXPECT_TRUE(st.error().retryable);
+}
+
+// The mbpoll commands of docs/register-map.md, run as written (port substituted) against the
+// peer: the reads show what the page says, the writes make a move.
+TEST_F(ModbusPymodbus, RegisterMapMbpollExamplesWork) {
+  std::ifstream doc(std::string(GONIO_SOURCE_DIR) + "/docs/register-map.md");
+  ASSERT_TRUE(doc) << "docs/register-map.md not found";
+  std::vector<std::vector<std::string>> commands;
+  for (std::string line; std::getline(doc, line);) {
+    if (line.rfind("mbpoll -", 0) != 0) continue;  // the commands, not the prose
+    line = line.substr(0, line.find('#'));
+    std::istringstream words(line);
+    std::vector<std::string> argv{"/usr/bin/mbpoll"};
+    std::string word;
+    words >> word;  // "mbpoll"
+    while (words >> word) argv.push_back(word == "15020" ? std::to_string(port_) : word);
+    commands.push_back(argv);
+  }
+  ASSERT_EQ(commands.size(), 6u) << "the page's mbpoll block changed: update this test";
+  std::vector<std::string> outputs;
+  for (auto& argv : commands) {
+    gonio::test::ChildProcess mbpoll(argv);
+    outputs.push_back(mbpoll.read_all(10000));
+    const int status = mbpoll.wait();
+    EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << argv[3] << "\n" << outputs.back();
+  }
+  EXPECT_NE(outputs[0].find("[1]: \t512"), std::string::npos) << outputs[0];  // rebooted bit
+  EXPECT_NE(outputs[1].find("[100]: \t18255"), std::string::npos) << outputs[1];  // "GO"
+  EXPECT_NE(outputs[1].find("[104]: \t103"), std::string::npos) << outputs[1];
+  EXPECT_NE(outputs[2].find("[4]: \t0"), std::string::npos) << outputs[2];
+  EXPECT_EQ(read_i32(*link_, 1, 2), 5000);             // TARGET written by the page's command
+  EXPECT_EQ((*link_->read_registers(1, 0, 1))[0], 1);  // CONTROL = 1: the move started
+  ModbusAxis axis(link_, 1);
+  const auto s = settle(axis);
+  EXPECT_NEAR(s.position, 5.0 * kDeg, 1e-9);
+  EXPECT_FALSE(axis.last_status().rebooted);  // cleared by the page's CONTROL = 4
 }

@@ -73,6 +73,7 @@ struct UsbtmcSimDevice::Impl {
   int request_tag = -1;        // the REQUEST_DEV_DEP_MSG_IN waiting to be answered
   std::uint32_t request_size = 0;
   int previous_tag = 0;
+  std::atomic<bool> stall_out{false};
   std::chrono::steady_clock::time_point down_until{};
 
   Impl(sim::SimDetector& d, UsbtmcDeviceOptions o) : detector(d), options(std::move(o)) {}
@@ -258,6 +259,9 @@ struct UsbtmcSimDevice::Impl {
         if (u->type == USBDEVFS_URB_TYPE_CONTROL && u->buffer_length >= 8) {
           const int n = control(bytes, u->buffer_length);
           finish(urb, n < 0 ? n : 0, n < 0 ? 0 : n);
+        } else if (u->type == USBDEVFS_URB_TYPE_BULK && u->endpoint == bulk_out &&
+                   stall_out.exchange(false)) {
+          finish(urb, -EPIPE, 0);
         } else if (u->type == USBDEVFS_URB_TYPE_BULK && u->endpoint == bulk_out) {
           bulk_out_message(bytes, static_cast<std::size_t>(u->buffer_length));
           if (down()) {  // the command took the device off the bus
@@ -382,6 +386,7 @@ UsbtmcSimDevice::~UsbtmcSimDevice() {
 }
 
 const UsbtmcSimDevice::Counters& UsbtmcSimDevice::counters() const { return impl_->counters; }
+void UsbtmcSimDevice::stall_next_bulk_out() { impl_->stall_out = true; }
 std::string UsbtmcSimDevice::devnode() const { return impl_->node; }
 
 }  // namespace gonio::test

@@ -42,6 +42,8 @@ class UsbtmcSimDevice {
     std::atomic<int> last_tag{0};
   };
   const Counters& counters() const;
+  // The next bulk-OUT URB stalls (EPIPE), as a device refusing a malformed message would.
+  void stall_next_bulk_out();
   std::string devnode() const;
 
  private:

@@ -92,6 +92,21 @@ TEST_F(UsbtmcDevice, NoReplyTimesOutAbortsBulkInAndTheNextQueryWorks) {
   EXPECT_EQ(*reply, "6");
 }
 
+TEST_F(UsbtmcDevice, StalledBulkOutIsAbortedAndTheNextQueryWorks) {
+  gonio::drivers::UsbtmcTransport transport(usbtmc_options());
+  ASSERT_TRUE(transport.open().ok());
+  device_->stall_next_bulk_out();
+  auto stalled = transport.write_line("*IDN?");
+  ASSERT_FALSE(stalled.ok());
+  EXPECT_EQ(stalled.error().kind, ErrorKind::protocol) << stalled.error().describe();
+  EXPECT_EQ(stalled.error().native_code, -9 /* LIBUSB_ERROR_PIPE */);
+  EXPECT_EQ(device_->counters().abort_bulk_out.load(), 1);
+  ASSERT_TRUE(transport.write_line("*IDN?").ok());
+  auto reply = transport.read_line(1.0);
+  ASSERT_TRUE(reply.ok()) << reply.error().describe();
+  EXPECT_EQ(*reply, "GONIO,PD-300,SIM0001,0.1");
+}
+
 TEST_F(UsbtmcDevice, WrongSerialIsNotFound) {
   auto options = usbtmc_options();
   options.serial = "OTHER";

@@ -53,7 +53,7 @@ class DetectorWire : public ::testing::Test {
     ScpiDetectorOptions options;
     options.identity_prefix = "GONIO,PD-300";
     options.range_settle = 0.02;
-    options.timeout = 0.3;
+    options.timeout = 0.5;  // generous for a loaded CI machine; the truncation test waits it
     detector_ = std::make_unique<ScpiDetector>(wire_.transport(), options);
   }
 

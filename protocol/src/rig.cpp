@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <fstream>
 #include <limits>
 #include <map>
@@ -965,6 +966,9 @@ Rig parse_rig(std::string_view text, const std::string& source_name) {
 }
 
 Rig load_rig(const std::string& path) {
+  std::error_code error;
+  if (std::filesystem::is_directory(path, error))
+    fail(path, Place{}, "is a folder, not a rig file", "give the path of the .toml file");
   std::ifstream in(path, std::ios::binary);
   if (!in) fail(path, Place{}, "cannot read the rig file", "check the path and its permissions");
   std::ostringstream text;

@@ -198,6 +198,12 @@ TEST(RigFile, ToJsonUsesTheFileUnits) {
 
 TEST(RigFile, MissingFileIsARigError) {
   EXPECT_THROW(gp::load_rig("/nonexistent/rig.toml"), gp::RigError);
+  try {
+    gp::load_rig(GONIO_SOURCE_DIR);
+    ADD_FAILURE() << "a folder was accepted";
+  } catch (const gp::RigError& error) {
+    EXPECT_NE(std::string(error.what()).find("is a folder"), std::string::npos) << error.what();
+  }
 }
 
 // Each bad file: the place (line) and the words of the message.

@@ -3,14 +3,17 @@
 // by gonio::analysis::fit (Ceres, automatic derivatives) and by scipy.optimize.least_squares
 // (bench/fit_scipy.py, finite-difference Jacobian) on the same 1000 samples, which this program
 // writes to a CSV. Prints the final cost and alpha of each model side by side and the time ratio.
-// Timing: std::chrono::steady_clock around the whole three-model fit (median of repeats) here,
-// time.perf_counter around the three models' multi-start loops in Python (CSV loading excluded).
+// Timing: wall (std::chrono::steady_clock / time.perf_counter) and process CPU time (std::clock /
+// time.process_time, the fairer number on a shared machine) around the whole three-model fit
+// (median of repeats here; one run in Python, CSV loading excluded); both on one thread.
 //
 // usage: bench_fit [CSV path (default /tmp/gonio_bench_fit.csv)] [repeats (default 5)]
 #include <algorithm>
 #include <chrono>
 #include <cmath>
 #include <cstdio>
+#include <cstdlib>
+#include <ctime>
 #include <filesystem>
 #include <map>
 #include <numbers>
@@ -84,15 +87,19 @@ int main(int argc, char** argv) {
   options.loss = ga::LossKind::cauchy;
   options.loss_scale = 3.0;
 
-  std::vector<double> walls;
+  std::vector<double> walls, cpus;
   ga::FitReport report;
   for (int k = 0; k < repeats; ++k) {
     const auto t0 = Clock::now();
+    const std::clock_t c0 = std::clock();
     report = ga::fit(data, options);
+    cpus.push_back(static_cast<double>(std::clock() - c0) / CLOCKS_PER_SEC);
     walls.push_back(std::chrono::duration<double>(Clock::now() - t0).count());
   }
   std::sort(walls.begin(), walls.end());
+  std::sort(cpus.begin(), cpus.end());
   const double ceres_wall = walls[walls.size() / 2];
+  const double ceres_cpu = cpus[cpus.size() / 2];
   if (report.refusal) {
     std::fprintf(stderr, "bench_fit: fit refused: %s\n", report.refusal->c_str());
     return 1;
@@ -101,7 +108,8 @@ int main(int argc, char** argv) {
   // The same models, bounds and starts for the peer.
   std::ostringstream cmd;
   const auto script = std::filesystem::path(__FILE__).parent_path() / "fit_scipy.py";
-  cmd << "/usr/bin/python3 " << script.string() << " " << csv << " " << options.loss_scale;
+  // One thread for the peer too (Ceres runs on one).
+  cmd << "OPENBLAS_NUM_THREADS=1 OMP_NUM_THREADS=1 /usr/bin/python3 " << script.string() << " " << csv << " " << options.loss_scale;
   for (ga::Distribution d : options.models) {
     const bool phong = d == ga::Distribution::phong;
     const double lo =
@@ -113,7 +121,7 @@ int main(int argc, char** argv) {
     for (std::size_t k = 0; k < starts.size(); ++k) cmd << (k ? "," : "") << starts[k];
   }
   std::map<std::string, PeerResult> peer;
-  double peer_total = 0.0;
+  double peer_total = 0.0, peer_cpu = 0.0;
   std::FILE* pipe = popen(cmd.str().c_str(), "r");
   if (pipe == nullptr) {
     std::fprintf(stderr, "bench_fit: cannot run %s\n", cmd.str().c_str());
@@ -126,7 +134,7 @@ int main(int argc, char** argv) {
     if (std::sscanf(line, "RESULT %31s %lf %lf %lf %ld", model, &r.alpha, &r.cost, &r.seconds,
                     &r.evaluations) == 5)
       peer[model] = r;
-    std::sscanf(line, "TOTAL %lf", &peer_total);
+    std::sscanf(line, "TOTAL %lf %lf", &peer_total, &peer_cpu);
   }
   const int status = pclose(pipe);
   if (status != 0 || peer.size() != options.models.size()) {
@@ -151,6 +159,8 @@ int main(int argc, char** argv) {
   std::printf("three-model fit, wall: ceres %.2f ms (median of %d, one thread), scipy %.2f ms; "
               "ratio scipy/ceres %.1fx\n",
               1e3 * ceres_wall, repeats, 1e3 * peer_total, peer_total / ceres_wall);
+  std::printf("three-model fit, process CPU: ceres %.2f ms, scipy %.2f ms; ratio scipy/ceres %.1fx\n",
+              1e3 * ceres_cpu, 1e3 * peer_cpu, peer_cpu / ceres_cpu);
   std::printf("best model (AIC): %s; %s\n",
               report.best ? ga::to_string(*report.best).c_str() : "none", report.comparison.c_str());
   return 0;

@@ -80,7 +80,8 @@ def bsdf(kind, alpha, wi, wo, eta_i, eta_t):
     ci, co = wi[:, 2], wo[:, 2]
     refl = ci * co > 0.0
     hr = wi + wo
-    hr = hr / np.linalg.norm(hr, axis=1)[:, None] * np.where(ci < 0.0, -1.0, 1.0)[:, None]
+    # Transmission pairs can give i + o = 0 (unused there): keep the division finite.
+    hr = hr / np.maximum(np.linalg.norm(hr, axis=1), 1e-300)[:, None] * np.where(ci < 0.0, -1.0, 1.0)[:, None]
     s = -(eta_i[:, None] * wi + eta_t[:, None] * wo)
     s2 = dot(s, s)
     ht = s / np.sqrt(s2)[:, None]
@@ -107,6 +108,7 @@ def main():
     inv_rel = value / sigma
 
     total = 0.0
+    cpu0 = time.process_time()
     for spec in sys.argv[3:]:
         kind, lo, hi, starts = spec.split(":")
         lo, hi = math.log(float(lo)), math.log(float(hi))
@@ -130,7 +132,7 @@ def main():
         dt = time.perf_counter() - t0
         total += dt
         print(f"RESULT {kind} {math.exp(best.x[0]):.9g} {best.cost:.12g} {dt:.6f} {nfev}")
-    print(f"TOTAL {total:.6f}")
+    print(f"TOTAL {total:.6f} {time.process_time() - cpu0:.6f}")
 
 
 if __name__ == "__main__":

@@ -1,6 +1,7 @@
 #include "gonio/analysis/fit.hpp"
 
 #include <ceres/ceres.h>
+#include <ceres/jet.h>
 
 #include <algorithm>
 #include <cmath>
@@ -70,18 +71,29 @@ double median(std::vector<double> v) {
 // Gauss-Newton curvature overestimates the true one, and LM then approaches the optimum only
 // linearly (hundreds of tiny steps along a flat valley); the secant converges superlinearly.
 // Returns the number of cost evaluations; x is left at the best point found, cost its cost.
-int polish_1d(ceres::Problem& problem, double& x, double lo, double hi, double& cost) {
-  ceres::Problem::EvaluateOptions eo;
-  eo.parameter_blocks = {&x};
-  eo.num_threads = 1;
+// The cost 1/2 sum r'^2 and its derivative in log alpha, straight from the residual functors
+// (Problem::Evaluate would build a new evaluator at every call).
+bool cost_and_gradient(const std::vector<detail::LogResidual>& residuals, double log_alpha,
+                       double eta, double log_scale, double& cost, double& gradient) {
+  using J = ceres::Jet<double, 1>;
+  const J la(log_alpha, 0), e(eta), ls(log_scale);
+  cost = 0.0;
+  gradient = 0.0;
+  for (const auto& res : residuals) {
+    J r;
+    if (!res(&la, &e, &ls, &r)) return false;
+    cost += 0.5 * r.a * r.a;
+    gradient += r.a * r.v[0];
+  }
+  return std::isfinite(cost) && std::isfinite(gradient);
+}
+
+int polish_1d(const std::vector<detail::LogResidual>& residuals, double& x, double eta,
+              double log_scale, double lo, double hi, double& cost) {
   int evaluations = 0;
   auto eval = [&](double at, double& c, double& g) {
-    x = at;
-    std::vector<double> gradient;
     ++evaluations;
-    const bool ok = problem.Evaluate(eo, &c, nullptr, &gradient, nullptr);
-    g = ok && !gradient.empty() ? gradient[0] : 0.0;
-    return ok && std::isfinite(c) && std::isfinite(g);
+    return cost_and_gradient(residuals, at, eta, log_scale, c, g);
   };
   double xb = x, cb = 0.0, gb = 0.0;
   if (!eval(xb, cb, gb) || gb == 0.0) {
@@ -153,6 +165,33 @@ struct FreeAlphaScale {
     const T eta(0.0);  // unused without fit_eta
     return res(log_alpha, &eta, log_scale, r);
   }
+};
+
+// Ends a start as soon as it enters the basin of an optimum an earlier start found (all free
+// parameters within `tolerance` of it): running on would only find that optimum again.
+class JoinedBasin : public ceres::IterationCallback {
+ public:
+  JoinedBasin(std::vector<double*> free, const std::vector<std::vector<double>>& optima,
+              double tolerance)
+      : free_(std::move(free)), optima_(optima), tolerance_(tolerance) {}
+  ceres::CallbackReturnType operator()(const ceres::IterationSummary&) override {
+    for (const auto& optimum : optima_) {
+      bool near = true;
+      for (std::size_t i = 0; i < free_.size() && near; ++i)
+        near = std::abs(*free_[i] - optimum[i]) < tolerance_;
+      if (near) {
+        joined = true;
+        return ceres::SOLVER_TERMINATE_SUCCESSFULLY;
+      }
+    }
+    return ceres::SOLVER_CONTINUE;
+  }
+  bool joined = false;
+
+ private:
+  std::vector<double*> free_;
+  const std::vector<std::vector<double>>& optima_;
+  double tolerance_;
 };
 
 struct Parameters {
@@ -327,7 +366,7 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   std::vector<detail::LogResidual> residuals;
   residuals.reserve(selected.size());
   for (const auto& s : selected) {
-    residuals.emplace_back(s, distribution, o.fit_eta);
+    residuals.emplace_back(s, distribution, o.fit_eta, nullptr, o.loss, o.loss_scale);
     add_residual(problem,
                  detail::LogResidual(s, distribution, o.fit_eta, nullptr, o.loss, o.loss_scale),
                  nullptr, params);
@@ -357,6 +396,8 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   so.minimizer_progress_to_stdout = false;
 
   const double eta0 = eta;
+  std::vector<std::vector<double>> optima;  // of earlier starts, free parameters
+  so.update_state_every_iteration = true;  // JoinedBasin reads the parameters
   double best_cost = std::numeric_limits<double>::infinity();
   double best[3] = {0.0, eta0, 0.0};
   ceres::Solver::Summary best_summary;
@@ -365,17 +406,28 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     eta = eta0;
     log_scale = 0.0;
     ceres::Solver::Summary summary;
-    ceres::Solve(so, &problem, &summary);
+    // 1e-4 in log alpha: 0.01 % of alpha, far inside any sigma the data can give.
+    JoinedBasin joined(params.free(), optima, 1e-4);
+    ceres::Solver::Options start_options = so;
+    start_options.callbacks.push_back(&joined);
+    ceres::Solve(start_options, &problem, &summary);
     ++r.starts_run;
     r.iterations_total += static_cast<int>(summary.iterations.size());
     r.time_seconds += summary.total_time_in_seconds;
     if (summary.termination_type == ceres::FAILURE || !std::isfinite(summary.final_cost))
       continue;
+    if (joined.joined) {
+      ++r.starts_joined;
+      continue;  // an optimum already found (and polished)
+    }
     double final_cost = summary.final_cost;
     if (k == 1) {
-      r.polish_evaluations +=
-          polish_1d(problem, log_alpha, std::log(alpha_lo), std::log(alpha_hi), final_cost);
+      r.polish_evaluations += polish_1d(residuals, log_alpha, eta, log_scale,
+                                        std::log(alpha_lo), std::log(alpha_hi), final_cost);
     }
+    std::vector<double> optimum;
+    for (double* b : params.free()) optimum.push_back(*b);
+    optima.push_back(optimum);
     if (final_cost < best_cost) {
       best_cost = final_cost;
       best[0] = log_alpha;
@@ -415,7 +467,7 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     ceres::Problem averaged;
     residuals.clear();
     for (std::size_t i = 0; i < selected.size(); ++i) {
-      residuals.emplace_back(selected[i], distribution, false, &rules[i]);
+      residuals.emplace_back(selected[i], distribution, false, &rules[i], o.loss, o.loss_scale);
       add_residual(averaged,
                    detail::LogResidual(selected[i], distribution, false, &rules[i], o.loss,
                                        o.loss_scale),

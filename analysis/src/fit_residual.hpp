@@ -75,14 +75,48 @@ struct LogResidual {
         glass_is_i(s.eta_i > s.eta_t),
         rule(rule_),
         loss(loss_),
-        loss_scale(loss_scale_) {}
+        loss_scale(loss_scale_) {
+    precompute();
+  }
+
+  // With eta fixed and the point model, everything in (20) and (21) but G and D is independent
+  // of alpha: f = c G(wi, wo, m) D(m) with the half-vector m and the factor c computed once here
+  // (the same expressions as bsdf() in microfacet.hpp). Saves the Fresnel term and the
+  // half-vector in Jets at every evaluation.
+  bool fixed_geometry = false;
+  Vec3d m{0, 0, 1};
+  double c = 0.0;
+  void precompute() {
+    if (fit_eta || rule != nullptr) return;
+    fixed_geometry = true;
+    const double cos_i = wi.z, cos_o = wo.z;
+    if (cos_i == 0.0 || cos_o == 0.0) return;  // c = 0: f = 0 as bsdf() gives
+    if (cos_i * cos_o > 0.0) {
+      const auto hr = half_vector_reflection(wi, wo);
+      if (!hr) return;
+      m = *hr;
+      c = fresnel_dielectric(std::abs(dot(wi, m)), eta_i, eta_t) /
+          (4.0 * std::abs(cos_i) * std::abs(cos_o));
+      return;
+    }
+    const auto ht = half_vector_refraction(wi, wo, eta_i, eta_t);
+    if (!ht) return;
+    m = *ht;
+    const double ih = dot(wi, m), oh = dot(wo, m);
+    const double F = fresnel_dielectric(std::abs(ih), eta_i, eta_t);
+    const double denom = length_squared(wi * eta_i + wo * eta_t);
+    c = std::abs(ih) * std::abs(oh) / (std::abs(cos_i) * std::abs(cos_o)) * eta_t * eta_t /
+        denom * (1.0 - F);
+  }
 
   template <class T>
   T log_model(const T* log_alpha, const T* eta, const T* log_scale) const {
     using std::exp;
     const Microfacet<T> model{distribution, exp(log_alpha[0]), G1Form::exact};
     T f;
-    if (rule != nullptr) {
+    if (fixed_geometry) {
+      f = c == 0.0 ? T(0.0) : T(c) * G(model, wi, wo, m) * D(model, m);
+    } else if (rule != nullptr) {
       f = aperture_average(model, eta_i, eta_t, *rule);
     } else if (fit_eta) {
       const T ei = glass_is_i ? eta[0] : T(eta_i);

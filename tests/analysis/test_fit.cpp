@@ -441,6 +441,16 @@ TEST(Fit, ResidualGradientMatchesFiniteDifferences) {
         double r = 0.0, jac[3] = {0.0, 0.0, 0.0};
         double* jacobians[] = {&jac[0], &jac[1], &jac[2]};
         ASSERT_TRUE(cost->Evaluate(params, &r, jacobians));
+        if (!fit_eta) {
+          // The fixed-geometry fast path (eta fixed) against the general bsdf() path (eta free,
+          // set to the sample's own index): the same residual.
+          const auto general = ga::make_residual(s, d, true);
+          double own_eta = std::max(s.eta_i, s.eta_t);
+          const double* own[] = {&p[0], &own_eta, &p[2]};
+          double r_general = 0.0;
+          ASSERT_TRUE(general->Evaluate(own, &r_general, nullptr));
+          EXPECT_NEAR(r, r_general, 1e-10 * std::max(1.0, std::abs(r)));
+        }
         for (int b = 0; b < 3; ++b) {
           const double h = 1e-6 * std::max(1.0, std::abs(p[b]));
           const double keep = p[b];

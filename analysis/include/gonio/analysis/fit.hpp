@@ -98,7 +98,7 @@ struct FitOptions {
   // Solver settings (Ceres' trust-region minimiser; "fit cost against error" varies these).
   enum class TrustRegion { levenberg_marquardt, dogleg };
   TrustRegion trust_region = TrustRegion::levenberg_marquardt;
-  int max_iterations = 25;  // LM iterations per start (then the 1-D polish, see ModelFit)
+  int max_iterations = 10;  // LM iterations per start (then the 1-D polish, see ModelFit)
   double function_tolerance = 1e-12;  // relative cost change that ends a solve
   double parameter_tolerance = 1e-10;  // relative step that ends a solve
   bool nonmonotonic_steps = false;
@@ -135,6 +135,7 @@ struct ModelFit {
   int iterations = 0;  // of the best start
   int iterations_total = 0;  // over all starts
   int starts_run = 0;
+  int starts_joined = 0;  // starts ended early on entering the basin of an earlier optimum
   // With alpha the only free parameter each start ends with secant steps on the gradient
   // (superlinear where LM crawls: a poorly fitting model); their cost evaluations, all starts.
   int polish_evaluations = 0;

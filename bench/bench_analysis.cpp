@@ -210,56 +210,74 @@ double fixed_gauss_legendre(const Microfacet<double>& model, const Vec3d& wi, co
   return total * 0.5 * a * std::numbers::pi / (2.0 * std::numbers::pi * (1.0 - std::cos(a)));
 }
 
+void aperture_rows(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& wo,
+                   double half_deg, const char* where) {
+  const double a = half_deg * kDeg;
+  ApertureOptions options;
+  options.detector_half_angle = a;
+  options.tolerance = 1e-12;
+  const ApertureAverage ref = aperture_average(model, wi, wo, 1.0, kGlass, options);
+  int check_evals = 0;
+  const double check = fixed_gauss_legendre(model, wi, wo, a, 1024, check_evals);
+  const double point = bsdf(model, wi, wo, 1.0, kGlass);
+  std::printf("%-9s %6.3g %5.2f %-9s %-14s %12.6g   point value %.6g (x%.3f of it); ref check %.1e\n",
+              name(model.distribution), model.alpha, half_deg, where, "reference", ref.value, point,
+              point / ref.value, std::abs(check - ref.value) / ref.value);
+  for (const double tolerance : {1e-1, 1e-2, 1e-3, 1e-4, 1e-6, 1e-8}) {
+    options.tolerance = tolerance;
+    ApertureAverage r;
+    const double t =
+        seconds_per_call([&] { r = aperture_average(model, wi, wo, 1.0, kGlass, options); });
+    char label[32];
+    std::snprintf(label, sizeof label, "adaptive %.0e", tolerance);
+    std::printf("%-9s %6.3g %5.2f %-9s %-14s %12.6g %10.2e %9d %10.1f %5s\n",
+                name(model.distribution), model.alpha, half_deg, where, label, r.value,
+                std::abs(r.value - ref.value) / ref.value, r.evaluations, t * 1e6,
+                r.converged ? "yes" : "no");
+  }
+  for (const int n : {4, 8, 16, 32}) {
+    int evals = 0;
+    double v = 0.0;
+    const double t =
+        seconds_per_call([&] { v = fixed_gauss_legendre(model, wi, wo, a, n, evals); });
+    char label[32];
+    std::snprintf(label, sizeof label, "GL %dx%d", n, 2 * n);
+    std::printf("%-9s %6.3g %5.2f %-9s %-14s %12.6g %10.2e %9d %10.1f %5s\n",
+                name(model.distribution), model.alpha, half_deg, where, label, v,
+                std::abs(v - ref.value) / ref.value, evals, t * 1e6, "-");
+  }
+}
+
 void report_aperture() {
-  std::printf("\n(c) Aperture-averaged BSDF, light from air at normal incidence, detector cone "
-              "about the transmission peak\n    (wo = -z) and 0.7 half-angles off it (in the "
-              "plane of incidence). Reference: adaptive at tolerance 1e-12;\n    'ref check' is "
-              "its difference from a 1024 x 2048-node tensor Gauss-Legendre rule.\n");
+  std::printf(
+      "\n(c) Aperture-averaged BSDF, light from air at normal incidence, detector cone about the\n"
+      "    transmission peak (wo = -z: 'peak') or with the peak 0.7 half-angles off the cone's axis\n"
+      "    in the plane of incidence ('0.7 off'). rel error against the adaptive result at\n"
+      "    tolerance 1e-12 ('ref check': its own difference from a 1024 x 2048-node Gauss-Legendre\n"
+      "    rule). 'GL nx2n': plain tensor Gauss-Legendre in (theta, phi) about the cone's axis.\n"
+      "    adaptive = aperture_average(); us = microseconds per call.\n");
   const std::vector<Microfacet<double>> models = {{Distribution::beckmann, 0.023, G1Form::exact},
                                                   {Distribution::ggx, 0.394, G1Form::exact}};
   const Vec3d wi{0.0, 0.0, 1.0};
-  std::printf("%-9s %5s %5s %-14s %12s %10s %9s %10s %5s\n", "model", "half", "off", "method",
-              "value 1/sr", "rel error", "evals", "us", "conv");
-  rule(88);
+  const auto header = [] {
+    std::printf("%-9s %6s %5s %-9s %-14s %12s %10s %9s %10s %5s\n", "model", "alpha", "half",
+                "where", "method", "value 1/sr", "rel error", "evals", "us", "conv");
+    rule(98);
+  };
+  header();
   for (const Microfacet<double>& model : models)
     for (const double half_deg : {0.25, 0.5, 1.0, 2.0})
       for (const double off : {0.0, 0.7}) {
-        const double a = half_deg * kDeg;
-        const Vec3d wo = spherical_direction(std::numbers::pi - off * a, 0.0);
-        ApertureOptions options;
-        options.detector_half_angle = a;
-        options.tolerance = 1e-12;
-        const ApertureAverage ref = aperture_average(model, wi, wo, 1.0, kGlass, options);
-        int check_evals = 0;
-        const double check = fixed_gauss_legendre(model, wi, wo, a, 1024, check_evals);
-        const double point = bsdf(model, wi, wo, 1.0, kGlass);
-        std::printf("%-9s %5.2f %5.1f %-14s %12.6g   point value %.6g (x%.3f of average); "
-                    "ref check %.1e\n",
-                    name(model.distribution), half_deg, off, "reference", ref.value, point,
-                    point / ref.value, std::abs(check - ref.value) / ref.value);
-        for (const double tolerance : {1e-1, 1e-2, 1e-3, 1e-4, 1e-6, 1e-8}) {
-          options.tolerance = tolerance;
-          ApertureAverage r;
-          const double t = seconds_per_call(
-              [&] { r = aperture_average(model, wi, wo, 1.0, kGlass, options); });
-          char label[32];
-          std::snprintf(label, sizeof label, "adaptive %.0e", tolerance);
-          std::printf("%-9s %5.2f %5.1f %-14s %12.6g %10.2e %9d %10.1f %5s\n",
-                      name(model.distribution), half_deg, off, label, r.value,
-                      std::abs(r.value - ref.value) / ref.value, r.evaluations, t * 1e6,
-                      r.converged ? "yes" : "no");
-        }
-        for (const int n : {4, 8, 16, 32, 64}) {
-          int evals = 0;
-          double v = 0.0;
-          const double t = seconds_per_call([&] { v = fixed_gauss_legendre(model, wi, wo, a, n, evals); });
-          char label[32];
-          std::snprintf(label, sizeof label, "GL %dx%d", n, 2 * n);
-          std::printf("%-9s %5.2f %5.1f %-14s %12.6g %10.2e %9d %10.1f %5s\n",
-                      name(model.distribution), half_deg, off, label, v,
-                      std::abs(v - ref.value) / ref.value, evals, t * 1e6, "-");
-        }
+        const Vec3d wo = spherical_direction(std::numbers::pi - off * half_deg * kDeg, 0.0);
+        aperture_rows(model, wi, wo, half_deg, off == 0.0 ? "peak" : "0.7 off");
       }
+  std::printf("\n    A lobe much narrower than the cone (Beckmann alpha 1e-3, lobe ~0.02 deg wide), peak\n"
+              "    0.3 deg off the axis of a 0.5 deg cone, out of the plane of incidence:\n");
+  header();
+  const Microfacet<double> narrow{Distribution::beckmann, 1e-3, G1Form::exact};
+  const Vec3d peak{0.0, 0.0, -1.0};
+  const Vec3d wo = Frame(peak).to_world(spherical_direction(0.3 * kDeg, 1.0));
+  aperture_rows(narrow, wi, wo, 0.5, "0.3 off");
 }
 
 }  // namespace

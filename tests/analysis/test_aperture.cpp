@@ -285,6 +285,21 @@ TEST(Aperture, SourceConeMatchesNestedReference) {
     EXPECT_TRUE(avg.converged);
     EXPECT_NEAR(avg.value, ref, 1e-4 * ref);
   }
+  // Beckmann 0.023, both cones, the peak off the detector's axis.
+  {
+    const Microfacet<double> m = beckmann(0.023);
+    const Vec3d wi = incident(0), wo = refraction_peak(wi, 1, kGlass, 0.3, 1.0);
+    ApertureOptions options;
+    options.detector_half_angle = 0.5 * kDeg;
+    options.source_half_angle = 0.25 * kDeg;
+    const ApertureAverage avg = aperture_average(m, wi, wo, 1, kGlass, options);
+    const Grid grid{4, 8, 4};
+    const double ref = reference_cone(wi, options.source_half_angle, grid, [&](const Vec3d& v) {
+      return reference_average(m, v, wo, 1, kGlass, options.detector_half_angle, grid);
+    });
+    EXPECT_TRUE(avg.converged);
+    EXPECT_NEAR(avg.value, ref, 1e-4 * ref);
+  }
   // Beckmann 0.023, point detector: the source cone alone averages the lobe seen from wo.
   {
     const Microfacet<double> m = beckmann(0.023);

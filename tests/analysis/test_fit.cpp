@@ -474,6 +474,57 @@ TEST(Fit, ResidualGradientMatchesFiniteDifferences) {
   EXPECT_GT(checked, 60);
 }
 
+// Light from the glass side at 40 deg, just under the critical angle (41.47 deg): transmission
+// into air is squeezed toward grazing, and the lobe is steep and one-sided.
+TEST(Fit, FromTheGlassSideNearTheCriticalAngle) {
+  const ga::Microfacet<double> truth{Distribution::ggx, 0.394};
+  std::mt19937 rng(31);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::vector<MeasuredSample> data;
+  const double inc = 40.0 * kDeg;
+  for (double t : grid(-85.0, 85.0, 1.0)) {
+    MeasuredSample s;
+    s.wi = {std::sin(inc), 0.0, -std::cos(inc)};  // toward the source, inside the glass
+    s.wo = {-std::sin(t * kDeg), 0.0, std::cos(t * kDeg)};  // detector in air
+    s.eta_i = kGlass;
+    s.eta_t = 1.0;
+    s.incidence = inc;
+    const double f = ga::bsdf(truth, s.wi, s.wo, s.eta_i, s.eta_t);
+    if (!(f > 1e-6)) continue;
+    s.value = f * std::exp(0.03 * normal(rng));
+    s.sigma = 0.03 * s.value;
+    data.push_back(s);
+  }
+  ASSERT_GT(data.size(), 40u);
+  ga::FitOptions options;
+  options.incidence = inc;
+  const auto report = ga::fit(data, options);
+  expect_recovered(report, Distribution::ggx, 0.394, 0.01);
+}
+
+// alpha and an overall scale from one geometry only: they cannot be told apart.
+TEST(Fit, RankDeficientCovarianceIsRefused) {
+  const ga::Microfacet<double> truth{Distribution::ggx, 0.394};
+  Sweep sw = paper_sweep(13);
+  sw.incidences_deg = {0.0};
+  sw.theta_t_deg = {20.0, 20.0, 20.0, 20.0, 20.0, 20.0};
+  auto data = synthesize(truth, sw);
+  for (auto& s : data) {  // the same geometry read six times, with identical values
+    s.value = data[0].value;
+    s.sigma = data[0].sigma;
+  }
+  ga::FitOptions options;
+  options.models = {Distribution::ggx};
+  options.fit_scale = true;
+  const auto report = ga::fit(data, options);
+  ASSERT_EQ(report.fits.size(), 1u);
+  EXPECT_FALSE(report.fits[0].ok);
+  EXPECT_FALSE(report.fits[0].refusal.empty());
+  EXPECT_NE(report.fits[0].refusal.find("rank deficient"), std::string::npos)
+      << report.fits[0].refusal;
+  EXPECT_TRUE(std::isfinite(report.fits[0].alpha));
+}
+
 TEST(Fit, StartsSpanDecadesAndPhongEquivalents) {
   ga::FitOptions options;
   const auto ggx = ga::start_values(Distribution::ggx, options);

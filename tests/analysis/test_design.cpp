@@ -97,6 +97,8 @@ TEST(Design, FisherSigmaAgreesWithFitCovariance) {
     options.inflate_sigma_by_chi2 = false;
     const auto report = ga::fit(measure(truth, plan, noise, floor, 21), options);
     ASSERT_TRUE(report.fits[0].ok) << report.fits[0].refusal;
+    RecordProperty(ga::to_string(c.d) + "_" + std::to_string(c.alpha) + "_fit_over_fisher",
+                   std::to_string(report.fits[0].alpha_sigma / predicted.sigma_alpha));
     EXPECT_NEAR(report.fits[0].alpha_sigma / predicted.sigma_alpha, 1.0, 0.1)
         << ga::to_string(c.d) << " " << c.alpha << ": fit " << report.fits[0].alpha_sigma
         << " predicted " << predicted.sigma_alpha;

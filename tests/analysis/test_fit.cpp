@@ -90,6 +90,11 @@ void expect_recovered(const ga::FitReport& report, Distribution d, double alpha,
   const auto& f = fit_of(report, d);
   ASSERT_TRUE(f.ok) << f.refusal;
   EXPECT_NEAR(f.alpha / alpha, 1.0, tol) << "sigma " << f.alpha_sigma << " " << f.termination;
+  ::testing::Test::RecordProperty(
+      ga::to_string(d) + "_" + std::to_string(alpha),
+      "alpha " + std::to_string(f.alpha) + " sigma " + std::to_string(f.alpha_sigma) +
+          " error% " + std::to_string(100.0 * (f.alpha / alpha - 1.0)) + " margin " +
+          std::to_string(report.best_margin));
   EXPECT_GT(f.alpha_sigma, 0.0);
   EXPECT_TRUE(std::isfinite(f.alpha_sigma));
   ASSERT_TRUE(report.best);
@@ -414,6 +419,7 @@ TEST(Fit, ReportedSigmaMatchesScatterOverSeeds) {
   double var = 0.0;
   for (double a : alphas) var += (a - mean) * (a - mean);
   const double scatter = std::sqrt(var / static_cast<double>(alphas.size() - 1));
+  RecordProperty("scatter_over_reported_sigma", std::to_string(scatter / mean_sigma));
   EXPECT_GT(scatter / mean_sigma, 0.5) << scatter << " vs " << mean_sigma;
   EXPECT_LT(scatter / mean_sigma, 2.0) << scatter << " vs " << mean_sigma;
   EXPECT_NEAR(mean / 0.394, 1.0, 3.0 * mean_sigma / 0.394);

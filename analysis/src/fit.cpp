@@ -406,8 +406,9 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
     eta = eta0;
     log_scale = 0.0;
     ceres::Solver::Summary summary;
-    // 1e-4 in log alpha: 0.01 % of alpha, far inside any sigma the data can give.
-    JoinedBasin joined(params.free(), optima, 1e-4);
+    // 1e-3 in log alpha (0.1 % of alpha): two optima that close are one for any data; the
+    // earlier one was converged and polished.
+    JoinedBasin joined(params.free(), optima, 1e-3);
     ceres::Solver::Options start_options = so;
     start_options.callbacks.push_back(&joined);
     ceres::Solve(start_options, &problem, &summary);

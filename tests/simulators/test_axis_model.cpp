@@ -181,7 +181,7 @@ TEST(SimAxis, LowLimitLatchesLimitLow) {
 }
 
 TEST(SimAxis, HomingFindsTheSwitchAndSetsHomeOffset) {
-  VirtualClock clock(10000.0);
+  VirtualClock clock(10.0);  // homing takes 37 ms of wall time: long enough to see it busy
   SimAxisConfig config = quiet_config();
   config.initial_position = 3.0;
   config.home_position = 1.0;

@@ -1,8 +1,9 @@
 #!/usr/bin/env bash
-# Builds the bench programs (Release, build-bench/) and runs them: bench_analysis prints the
-# analysis report of issue 2 (error against run time) as tables. Usage: scripts/bench.sh
+# Builds the bench programs (Release, in build-bench/) and runs the analysis report of issue 2
+# (error against run time), printed as tables. Usage: scripts/bench.sh   (GONIO_JOBS=N to limit
+# the build's parallelism; default: all cores)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 cmake -S . -B build-bench -G Ninja -DCMAKE_BUILD_TYPE=Release -DGONIO_BENCH=ON >/dev/null
-cmake --build build-bench --target bench_analysis
+cmake --build build-bench --target bench_analysis --parallel "${GONIO_JOBS:-$(nproc)}"
 build-bench/bench/bench_analysis

@@ -253,8 +253,8 @@ std::optional<Focus> choose_focus(const std::vector<Peak>& peaks, const Vec3d& c
     }
   }
   if (!best) return std::nullopt;
-  // Rays from the pole must not wrap past the antipode (keeps r in [0, pi)).
   if (best->width > a / 3.0) return std::nullopt;
+  // The last condition keeps rays from the pole short of its antipode (r in [0, pi)).
   if (best_d < std::max(3.0 * a, a + 6.0 * best->width) && best_d + a < 0.9 * kPi) return best;
   return std::nullopt;
 }

@@ -99,21 +99,24 @@ std::vector<Case> transmission_cases(const Microfacet<double>& m) {
   };
 }
 
-void expect_matches_reference(const Case& c, double half_angle, double tolerance,
-                              const Grid& grid = {}) {
-  ApertureOptions options;
-  options.detector_half_angle = half_angle;
-  options.tolerance = tolerance;
-  const ApertureAverage avg = aperture_average(c.model, c.wi, c.wo, c.eta_i, c.eta_t, options);
+void expect_matches_reference(const Case& c, double half_angle,
+                              const std::vector<double>& tolerances, const Grid& grid = {}) {
   const double ref = reference_average(c.model, c.wi, c.wo, c.eta_i, c.eta_t, half_angle, grid);
-  SCOPED_TRACE(::testing::Message() << c.name << ", half-angle " << half_angle / kDeg
-                                    << " deg, alpha " << c.model.alpha);
-  EXPECT_TRUE(avg.converged);
-  EXPECT_GT(ref, 0.0);
-  EXPECT_NEAR(avg.value, ref, tolerance * ref) << "evaluations " << avg.evaluations;
-  // The error estimate must not be optimistic (above the reference's own rounding, ~1e-12).
-  if (std::abs(avg.value - ref) > 1e-11 * ref) {
-    EXPECT_GE(avg.error_estimate, 0.1 * std::abs(avg.value - ref));
+  for (const double tolerance : tolerances) {
+    ApertureOptions options;
+    options.detector_half_angle = half_angle;
+    options.tolerance = tolerance;
+    const ApertureAverage avg = aperture_average(c.model, c.wi, c.wo, c.eta_i, c.eta_t, options);
+    SCOPED_TRACE(::testing::Message() << c.name << ", half-angle " << half_angle / kDeg
+                                      << " deg, alpha " << c.model.alpha << ", tolerance "
+                                      << tolerance);
+    EXPECT_TRUE(avg.converged);
+    EXPECT_GT(ref, 0.0);
+    EXPECT_NEAR(avg.value, ref, tolerance * ref) << "evaluations " << avg.evaluations;
+    // The error estimate must not be optimistic (above the reference's own rounding, ~1e-12).
+    if (std::abs(avg.value - ref) > 1e-11 * ref) {
+      EXPECT_GE(avg.error_estimate, 0.1 * std::abs(avg.value - ref));
+    }
   }
 }
 
@@ -127,18 +130,14 @@ TEST(Aperture, ZeroHalfAngleIsThePointValueInOneEvaluation) {
 }
 
 TEST(Aperture, Beckmann0023MatchesReference) {
-  for (const Case& c : transmission_cases(beckmann(0.023))) {
-    expect_matches_reference(c, 0.5 * kDeg, 1e-3);
-    expect_matches_reference(c, 0.5 * kDeg, 1e-4);
-  }
+  for (const Case& c : transmission_cases(beckmann(0.023)))
+    expect_matches_reference(c, 0.5 * kDeg, {1e-3, 1e-4});
 }
 
 TEST(Aperture, Ggx0394MatchesReferenceAtEveryHalfAngle) {
   for (const double half_angle : {0.25, 0.5, 1.0, 2.0})
-    for (const Case& c : transmission_cases(ggx(0.394))) {
-      expect_matches_reference(c, half_angle * kDeg, 1e-3);
-      expect_matches_reference(c, half_angle * kDeg, 1e-4);
-    }
+    for (const Case& c : transmission_cases(ggx(0.394)))
+      expect_matches_reference(c, half_angle * kDeg, {1e-3, 1e-4});
 }
 
 TEST(Aperture, Beckmann0023PeakIsFarAboveTheAverage) {
@@ -168,11 +167,16 @@ TEST(Aperture, NarrowLobeInsideAndNearTheCone) {
        kGlass, 1},
       {"air 45 deg, reflection 0.2 deg off", m, i45,
        Vec3d{-std::sin(45.2 * kDeg), 0, std::cos(45.2 * kDeg)}, 1, kGlass},
+      // GGX's heavy tails reach far past the cone; Phong at the equivalent exponent (2e6).
+      {"GGX, air, normal, 0.3 deg off", ggx(1e-3), n0, refraction_peak(n0, 1, kGlass, 0.3, 1.0),
+       1, kGlass},
+      {"Phong, air, normal, 0.3 deg off",
+       {Distribution::phong, phong_from_beckmann(1e-3), G1Form::exact}, n0,
+       refraction_peak(n0, 1, kGlass, 0.3, 1.0), 1, kGlass},
   };
   // The lobe (width ~ 0.02 deg from air) needs a much finer reference grid.
-  const Grid fine{160, 320, 6};
-  for (const double tolerance : {1e-3, 1e-4})  // K7 and K15 panels
-    for (const Case& c : cases) expect_matches_reference(c, a, tolerance, fine);
+  const Grid fine{120, 240, 6};
+  for (const Case& c : cases) expect_matches_reference(c, a, {1e-3, 1e-4}, fine);
 
   // Centred on the peak, the cone holds the whole lobe: the average is its transmitted power
   // over the cone's solid angle, about T / Omega with T ~ 0.96.

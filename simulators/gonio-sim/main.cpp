@@ -5,7 +5,8 @@
 //             [--command-log FILE] [--write-rig OUT.toml]
 //
 // Prints one JSON line on stdout when every endpoint is served, and one more when it stops on
-// SIGINT/SIGTERM (status 0). Bad arguments, rig or fault files: a message on stderr, status 2.
+// SIGINT/SIGTERM (status 0). Bad arguments, rig or fault files: a message on stderr, status 2;
+// a rig that cannot be served (a fixed port in use): status 1.
 // Initialise in dependency order, finalise in reverse; the signal handlers only set a flag
 // (design.md example 8).
 #include <signal.h>
@@ -84,7 +85,9 @@ int main(int argc, char** argv) {
   gonio::protocol::Rig rig;
   try {
     rig = gonio::protocol::load_rig(rig_path);
-  } catch (const gonio::protocol::RigError& e) {
+    // Checked here so a bad script is a usage error, not a failure to serve.
+    if (!faults_path.empty()) (void)gonio::sim::FaultScript::load(faults_path, seed);
+  } catch (const std::exception& e) {
     std::cerr << "gonio-sim: " << e.what() << "\n";
     return kBadUsage;
   }
@@ -111,9 +114,9 @@ int main(int argc, char** argv) {
     std::cerr << "gonio-sim: " << rig_path << ": " << e.what() << "\n";
     return kBadUsage;
   } catch (const std::exception& e) {
-    // Fault script errors name their file:line themselves.
-    std::cerr << "gonio-sim: " << e.what() << "\n";
-    return kBadUsage;
+    // Could not serve (a fixed port in use, no ptys): not the caller's arguments.
+    std::cerr << "gonio-sim: cannot start the simulated rig: " << e.what() << "\n";
+    return kFailure;
   }
 
   if (!write_rig_path.empty()) {

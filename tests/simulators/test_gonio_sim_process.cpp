@@ -300,3 +300,32 @@ INSTANTIATE_TEST_SUITE_P(
                       BadArguments{"bad_alpha", {"--rig", "RIG", "--alpha", "0"}, "--alpha: must be a positive number"},
                       BadArguments{"bad_fault_script", {"--rig", "RIG", "--faults", "BAD_FAULTS"}, "faults.toml"}),
     [](const ::testing::TestParamInfo<BadArguments>& param_info) { return std::string(param_info.param.title); });
+
+TEST(GonioSimProcess, APortInUseIsAFailureToServeWithStatusOne) {
+  const std::string dir = temp_dir();
+  // Hold a port, then ask gonio-sim to serve the detector on it.
+  const int holder = socket(AF_INET, SOCK_STREAM, 0);
+  sockaddr_in address{};
+  address.sin_family = AF_INET;
+  address.sin_port = 0;
+  inet_pton(AF_INET, "127.0.0.1", &address.sin_addr);
+  ASSERT_EQ(bind(holder, reinterpret_cast<sockaddr*>(&address), sizeof address), 0);
+  ASSERT_EQ(listen(holder, 1), 0);
+  socklen_t length = sizeof address;
+  getsockname(holder, reinterpret_cast<sockaddr*>(&address), &length);
+  const std::string taken = "127.0.0.1:" + std::to_string(ntohs(address.sin_port));
+  const std::string rig_path = rig_with_free_ports(dir);
+  std::string text = read_file(rig_path);
+  const std::string detector_line = "endpoint = \"127.0.0.1:0\"      # serial";
+  ASSERT_NE(text.find(detector_line), std::string::npos);
+  text.replace(text.find(detector_line), detector_line.size(), "endpoint = \"" + taken + "\"      # serial");
+  std::ofstream(rig_path) << text;
+  SimProcess sim({"--rig", rig_path}, dir + "/stderr.txt");
+  EXPECT_EQ(sim.read_line(), "");
+  EXPECT_EQ(sim.wait_exit(), 1);
+  const std::string err = read_file(dir + "/stderr.txt");
+  EXPECT_NE(err.find("cannot start the simulated rig"), std::string::npos) << err;
+  EXPECT_NE(err.find(taken), std::string::npos) << err;
+  close(holder);
+  std::filesystem::remove_all(dir);
+}

@@ -9,6 +9,9 @@
 // angle (what TARGET/POSITION mean); they differ by an origin that a reboot loses and homing sets.
 // Backlash: the load follows the motor through a play of width b, engaged when approaching from
 // below (load = motor moving up, load = motor + b moving down); the encoder reads the load.
+// Noise: encoder_noise (rms) on every POSITION read, plus following_error (rms) while moving; the
+// following-error fault bit is never set by the model. Scripted axis faults stop the motor dead
+// halfway through the move (stall, limit) or power-cycle the controller there (reboot).
 // Thread-safe: every public method takes the axis lock.
 #pragma once
 

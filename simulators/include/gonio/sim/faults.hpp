@@ -11,8 +11,11 @@
 //   rate = 0.05              # source.drift: fractional power change per rig hour
 //
 // Sites count their own events: a Modbus request to a unit (modbus.*), a move command to an axis
-// (axis.*: reboot, stall, limit fire *during* the (after+1)-th move), a detector query
-// (detector.*). The same script and seed give the same faults.
+// (axis.*: reboot, stall, limit fire halfway through the (after+1)-th CONTROL = 1 move; homing
+// does not count), a detector query (detector.*). A fault with a unit counts that unit's events;
+// one without counts every event of its site. probability excludes after/count. When several
+// faults match one event the first in file order fires. Keys a kind does not use are refused.
+// The same script and seed give the same faults, however the units' events interleave.
 #pragma once
 
 #include <cstdint>

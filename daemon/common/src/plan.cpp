@@ -393,6 +393,9 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig) {
         if (thetas.empty() || v - thetas.back() > kSameAngle) thetas.push_back(v);
 
       for (double phi : plan.azimuths) {
+        // Resolve each point near the previous one, so a sweep stays on one branch of the arm
+        // (detector 180 and -180 are one pose; the next point decides which is nearer).
+        ga::InverseOptions along = inverse;
         for (double theta_o : thetas) {
           // Isotropic sample at normal incidence: f(theta_o) = f(-theta_o), and phi = -phi.
           if (plan.isotropic && theta_i == 0 && (theta_o < -kSameAngle || phi < 0)) {
@@ -415,7 +418,7 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig) {
               blocked = true;
             }
           }
-          const auto resolved = ga::resolve_point(kin, sp.point, inverse);
+          const auto resolved = ga::resolve_point(kin, sp.point, along);
           if (const auto* err = std::get_if<std::string>(&resolved)) {
             if (blocked) {  // masked anyway: no motion will be asked for it
               out.points.push_back(sp);
@@ -425,6 +428,7 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig) {
             continue;
           }
           sp.axes = std::get<ga::PointGeometry>(resolved).axes;
+          along.near = sp.axes;
           for (const gp::ForbiddenZone& z : rig.forbidden) {
             if (sp.masked) break;
             if (z.kind == gp::ForbiddenKind::detector_near_source &&

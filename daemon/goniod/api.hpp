@@ -1,0 +1,56 @@
+// goniod's HTTP API (docs/api.md): every path under /v1/, JSON bodies, a bearer token for every
+// call that moves hardware or writes data, server-sent events for progress. cpp-httplib serves it
+// on loopback by default.
+#pragma once
+
+#include <condition_variable>
+#include <deque>
+#include <memory>
+#include <mutex>
+#include <string>
+
+#include "engine.hpp"
+#include "gonio/protocol/messages.hpp"
+
+namespace httplib {
+class Server;
+}
+
+namespace gonio::goniod {
+
+// Fan-out of events to the live streams; each stream keeps a bounded backlog.
+class EventHub {
+ public:
+  void publish(const daemon::EventRecord& event);
+  // Events with id > after, waiting up to `wait_ms` for one; empty on timeout.
+  std::vector<protocol::EventMessage> wait_after(std::int64_t after, int wait_ms);
+  void close();
+
+ private:
+  std::mutex mutex_;
+  std::condition_variable changed_;
+  std::deque<protocol::EventMessage> recent_;  // the last few thousand, in id order
+  bool closed_ = false;
+};
+
+protocol::EventMessage to_message(const daemon::EventRecord& e);
+
+class Api {
+ public:
+  Api(const protocol::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, std::string token);
+  ~Api();
+  // Binds host:port (port 0: any free port); returns the bound port or throws.
+  int bind(const std::string& host, int port);
+  void serve();  // blocks until stop()
+  void stop();
+
+ private:
+  const protocol::Rig& rig_;
+  daemon::Store& store_;
+  Engine& engine_;
+  EventHub& hub_;
+  std::string token_;
+  std::unique_ptr<httplib::Server> server_;
+};
+
+}  // namespace gonio::goniod

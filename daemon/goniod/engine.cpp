@@ -1,0 +1,676 @@
+#include "engine.hpp"
+
+#include <nlohmann/json.hpp>
+
+#include <algorithm>
+#include <cmath>
+
+#include "gonio/protocol/version.hpp"
+
+namespace gonio::goniod {
+namespace {
+
+namespace ga = gonio::analysis;
+namespace gd = gonio::drivers;
+namespace gp = gonio::protocol;
+using daemon::RunState;
+using nlohmann::json;
+
+gd::DeviceError error_of(gd::ErrorKind kind, const std::string& message, bool retryable) {
+  gd::DeviceError e;
+  e.kind = kind;
+  e.retryable = retryable;
+  e.message = message;
+  return e;
+}
+
+double angle_for(const ga::AxisAngles& a, gp::AxisRole role) {
+  switch (role) {
+    case gp::AxisRole::sample_rotation: return a.sample;
+    case gp::AxisRole::detector_arm: return a.detector;
+    case gp::AxisRole::detector_elevation: return a.detector_elevation;
+    case gp::AxisRole::sample_azimuth: return a.sample_azimuth;
+  }
+  return 0;
+}
+
+ga::AxisAngles axes_from_json(const std::string& text) {
+  const json j = json::parse(text);
+  ga::AxisAngles a;
+  a.sample = ga::deg_to_rad(j.value("sample", 0.0));
+  a.detector = ga::deg_to_rad(j.value("detector", 0.0));
+  a.detector_elevation = ga::deg_to_rad(j.value("detector_elevation", 0.0));
+  a.sample_azimuth = ga::deg_to_rad(j.value("sample_azimuth", 0.0));
+  return a;
+}
+
+ga::RigOptics optics_of(const gp::Rig& rig) {
+  ga::RigOptics o;
+  o.sample_index = rig.sample.index;
+  o.hemisphere_index = rig.sample.hemisphere_index;
+  o.detector_mode = rig.sample.detector_mode == gp::DetectorMode::power ? ga::DetectorMode::power
+                                                                        : ga::DetectorMode::radiance;
+  o.btdf_convention = rig.sample.btdf_convention == gp::BtdfConvention::incident
+                          ? ga::BtdfConvention::incident
+                          : ga::BtdfConvention::transmitted;
+  o.solid_angle = ga::detector_solid_angle(rig.aperture.detector_radius, rig.aperture.detector_distance);
+  return o;
+}
+
+}  // namespace
+
+std::string EngineOptions::validate() const {
+  if (!(time_scale > 0 && time_scale <= 1e4)) return "time scale must be in (0, 10000]";
+  if (!(poll_interval > 0)) return "poll interval must be > 0";
+  if (!(move_timeout > 0) || !(home_timeout > 0)) return "timeouts must be > 0";
+  return {};
+}
+
+Engine::Engine(const gp::Rig& rig, Hardware& hardware, daemon::Store& store, EventSink events,
+               EngineOptions options)
+    : rig_(rig),
+      hardware_(hardware),
+      store_(store),
+      events_(std::move(events)),
+      options_(options),
+      epoch_(std::chrono::steady_clock::now()) {}
+
+Engine::~Engine() { shutdown(); }
+
+void Engine::start() {
+  if (thread_.joinable()) return;
+  thread_ = std::thread([this] { worker(); });
+}
+
+void Engine::shutdown() {
+  {
+    std::lock_guard lock(mutex_);
+    shutdown_ = true;
+  }
+  wake_.notify_all();
+  if (thread_.joinable()) thread_.join();
+}
+
+double Engine::rig_now() const {
+  const std::chrono::duration<double> wall = std::chrono::steady_clock::now() - epoch_;
+  return wall.count() * options_.time_scale;
+}
+
+void Engine::check_interrupt() {
+  std::lock_guard lock(mutex_);
+  if (shutdown_ || estop_ || (command_ != Command::none && command_run_ == status_.run_id))
+    throw Interrupted{};
+}
+
+void Engine::rig_sleep(double rig_seconds) {
+  std::unique_lock lock(mutex_);
+  const auto wall = std::chrono::duration<double>(std::max(0.0, rig_seconds) / options_.time_scale);
+  const bool interrupted = wake_.wait_for(lock, wall, [&] {
+    return shutdown_ || estop_ || (command_ != Command::none && command_run_ == status_.run_id);
+  });
+  if (interrupted) throw Interrupted{};
+}
+
+void Engine::set_status(const std::function<void(EngineStatus&)>& change) {
+  std::lock_guard lock(mutex_);
+  change(status_);
+}
+
+EngineStatus Engine::status() const {
+  std::lock_guard lock(mutex_);
+  EngineStatus s = status_;
+  s.estopped = s.estopped || estop_;
+  return s;
+}
+
+void Engine::event(std::int64_t run_id, const std::string& kind, const std::string& message,
+                   const std::string& data_json) {
+  daemon::EventRecord e;
+  e.run_id = run_id;
+  e.kind = kind;
+  e.message = message;
+  e.data_json = data_json;
+  try {
+    e.id = store_.append_event(e);
+  } catch (const daemon::StoreError&) {
+    // A full disk must not hide the event from live subscribers; the log shows the gap.
+  }
+  if (events_) events_(e);
+}
+
+std::int64_t Engine::submit(const daemon::Plan& plan, const daemon::ExpandedPlan& expanded,
+                            const std::string& plan_text) {
+  daemon::NewRun run;
+  run.plan_name = plan.name;
+  run.plan_toml = plan_text;
+  run.rig_toml = gp::to_toml(rig_);
+  run.sample_json = gp::to_json(rig_)["sample"].dump();
+  run.software_version = gp::kSoftwareVersion;
+  run.estimated_rig_time = expanded.estimate.total();
+  std::int64_t index = 0;
+  for (const daemon::SweepPoint& p : expanded.points) {
+    daemon::PlannedPoint pp;
+    pp.index = index++;
+    pp.theta_i = ga::rad_to_deg(p.point.theta_i);
+    pp.theta_o = ga::rad_to_deg(p.point.theta_o);
+    pp.phi_o = ga::rad_to_deg(p.point.phi_o);
+    pp.lit_from = std::string(ga::to_string(p.point.lit_from));
+    pp.side = std::string(ga::to_string(p.point.lobe));
+    pp.axes_json = json{{"sample", ga::rad_to_deg(p.axes.sample)},
+                        {"detector", ga::rad_to_deg(p.axes.detector)},
+                        {"detector_elevation", ga::rad_to_deg(p.axes.detector_elevation)},
+                        {"sample_azimuth", ga::rad_to_deg(p.axes.sample_azimuth)}}
+                       .dump();
+    pp.masked = p.masked;
+    pp.mask_reason = p.mask_reason;
+    run.points.push_back(std::move(pp));
+  }
+  const std::int64_t id = store_.create_run(run);
+  event(id, "state", "queued",
+        json{{"state", "queued"}, {"points", expanded.points.size()}, {"masked", expanded.masked},
+             {"estimated_rig_time", run.estimated_rig_time}}
+            .dump());
+  wake_.notify_all();
+  return id;
+}
+
+std::string Engine::pause(std::int64_t run_id) {
+  const auto run = store_.run(run_id);
+  if (!run) return "no run " + std::to_string(run_id);
+  if (run->state == RunState::queued) {
+    store_.set_state(run_id, RunState::paused, "paused by the operator before it started");
+    event(run_id, "state", "paused", json{{"state", "paused"}}.dump());
+    return {};
+  }
+  if (run->state != RunState::running)
+    return "run " + std::to_string(run_id) + " is " + daemon::to_string(run->state) + ", not running";
+  {
+    std::lock_guard lock(mutex_);
+    command_ = Command::pause;
+    command_run_ = run_id;
+  }
+  wake_.notify_all();
+  return {};
+}
+
+std::string Engine::resume(std::int64_t run_id) {
+  const auto run = store_.run(run_id);
+  if (!run) return "no run " + std::to_string(run_id);
+  if (run->state != RunState::paused && run->state != RunState::suspended)
+    return "run " + std::to_string(run_id) + " is " + daemon::to_string(run->state) +
+           ": only a paused or suspended run can be resumed";
+  store_.set_state(run_id, RunState::running, "");
+  event(run_id, "command", "resume", json{{"state", "running"}}.dump());
+  {
+    std::lock_guard lock(mutex_);
+    estop_ = false;
+    status_.estopped = false;
+  }
+  wake_.notify_all();
+  return {};
+}
+
+std::string Engine::abort(std::int64_t run_id) {
+  const auto run = store_.run(run_id);
+  if (!run) return "no run " + std::to_string(run_id);
+  if (daemon::is_terminal(run->state))
+    return "run " + std::to_string(run_id) + " has already ended (" + daemon::to_string(run->state) + ")";
+  bool active = false;
+  {
+    std::lock_guard lock(mutex_);
+    active = status_.run_id == run_id && status_.state != "idle";
+    if (active) {
+      command_ = Command::abort;
+      command_run_ = run_id;
+    }
+  }
+  if (!active) {
+    store_.set_state(run_id, RunState::aborted, "aborted by the operator");
+    event(run_id, "state", "aborted", json{{"state", "aborted"}}.dump());
+  }
+  wake_.notify_all();
+  return {};
+}
+
+void Engine::emergency_stop() {
+  estop_ = true;
+  // From this thread, now: the worker may be inside a move or a commit.
+  const auto result = hardware_.emergency_stop();
+  {
+    std::lock_guard lock(mutex_);
+    homed_ = false;
+    status_.estopped = true;
+  }
+  wake_.notify_all();
+  event(0, "estop", result ? "emergency stop: every axis stopped"
+                           : "emergency stop: " + result.error().describe() +
+                                 " - check the controllers and stop them by hand");
+}
+
+void Engine::suspend(std::int64_t run_id, RunState state, const std::string& reason) {
+  store_.set_state(run_id, state, reason);
+  set_status([&](EngineStatus& s) {
+    s.state = daemon::to_string(state);
+    s.reason = reason;
+  });
+  event(run_id, "state", std::string(daemon::to_string(state)) + ": " + reason,
+        json{{"state", daemon::to_string(state)}, {"reason", reason}}.dump());
+}
+
+void Engine::worker() {
+  // A run left `running` by a crash resumes first.
+  while (true) {
+    std::optional<std::int64_t> next;
+    {
+      std::unique_lock lock(mutex_);
+      if (shutdown_) return;
+    }
+    bool blocked = false;
+    for (const daemon::RunRecord& r : store_.runs()) {
+      if (r.state == RunState::running) {
+        next = r.id;
+        break;
+      }
+      if (r.state == RunState::paused || r.state == RunState::suspended) blocked = true;
+    }
+    if (!next && !blocked) {
+      for (const daemon::RunRecord& r : store_.runs())
+        if (r.state == RunState::queued) {
+          next = r.id;
+          break;
+        }
+    }
+    if (!next) {
+      std::unique_lock lock(mutex_);
+      status_.state = "idle";
+      wake_.wait_for(lock, std::chrono::milliseconds(200));
+      continue;
+    }
+    run_one(*next);
+  }
+}
+
+drivers::Status Engine::prepare_hardware(std::int64_t run_id) {
+  if (!connected_) {
+    set_status([](EngineStatus& s) { s.state = "connecting"; });
+    if (auto st = hardware_.connect(); !st) return st;
+    connected_ = true;
+    event(run_id, "device", "connected to every device the rig file names");
+  }
+  if (!homed_) {
+    set_status([](EngineStatus& s) { s.state = "homing"; });
+    event(run_id, "device", "homing every axis (positions are not trusted until then)");
+    auto cancelled = [this] {
+      std::lock_guard lock(mutex_);
+      return shutdown_ || estop_.load();
+    };
+    if (auto st = hardware_.home_all(options_.home_timeout / options_.time_scale, cancelled); !st)
+      return st;
+    homed_ = true;
+  }
+  return gd::ok_status();
+}
+
+gd::Result<ga::Reading> Engine::read_detector(gd::Detector& d, int repeats, bool dark,
+                                               const gp::DetectorConfig& config, int& range) {
+  std::vector<double> values;
+  int current = -1;
+  bool overload = false;
+  for (int attempt = 0; attempt < 4 * repeats && static_cast<int>(values.size()) < repeats; ++attempt) {
+    check_interrupt();
+    auto r = dark ? d.read_dark() : d.read();
+    if (!r) return r.error();
+    if (r->range != current) {  // keep one range: an auto-range step restarts the average
+      values.clear();
+      current = r->range;
+      overload = false;
+    }
+    values.push_back(r->value);
+    overload = overload || r->overload;
+  }
+  if (current < 0 || current >= static_cast<int>(config.gains.size()))
+    return error_of(gd::ErrorKind::protocol, "detector reported a range outside the rig file's table", true);
+  ga::Reading out;
+  double mean = 0;
+  for (double v : values) mean += v;
+  mean /= static_cast<double>(values.size());
+  double var = 0;
+  for (double v : values) var += (v - mean) * (v - mean);
+  out.signal = mean;
+  out.repeats = static_cast<unsigned>(values.size());
+  out.spread = values.size() > 1 ? std::sqrt(var / static_cast<double>(values.size() - 1)) : 0.0;
+  out.gain = config.gains[static_cast<size_t>(current)];
+  out.full_scale = config.ranges[static_cast<size_t>(current)];
+  out.overload = overload;
+  range = current;
+  return out;
+}
+
+gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& plan) {
+  if (!rig_.monitor || !hardware_.monitor())
+    return error_of(gd::ErrorKind::invalid_argument,
+                    "the rig file has no [monitor]: goniod measures the incident-beam reference "
+                    "through the beam monitor; add [monitor] to the rig file",
+                    false);
+  const double now = rig_now();
+  // Darks: at least 5 readings, so their spread estimates the read noise.
+  const int dark_repeats = std::max(plan.repeats, 5);
+  int range = 0;
+  auto dark = read_detector(hardware_.detector(), dark_repeats, true, rig_.detector, range);
+  if (!dark) return dark.error();
+  daemon::ReferenceRecord dr;
+  dr.run_id = run_id;
+  dr.kind = "dark";
+  dr.rig_time = now;
+  dr.signal = dark->signal;
+  dr.signal_std = dark->spread;
+  dr.range = range;
+  dr.gain = dark->gain;
+  refs_.dark_id = store_.add_reference(dr);
+  refs_.dark = dark->signal;
+  refs_.dark_spread = dark->spread;
+  refs_.dark_repeats = static_cast<int>(dark->repeats);
+
+  gd::Detector& monitor = *hardware_.monitor();
+  int mrange = 0;
+  auto mdark = read_detector(monitor, dark_repeats, true, rig_.monitor->instrument, mrange);
+  if (!mdark) return mdark.error();
+  auto mon = read_detector(monitor, plan.repeats, false, rig_.monitor->instrument, mrange);
+  if (!mon) return mon.error();
+  const double ratio = rig_.monitor->ratio;
+  ga::Reading ref;
+  ref.signal = mon->signal / ratio;
+  ref.dark = mdark->signal / ratio;
+  ref.gain = mon->gain;
+  ref.full_scale = mon->full_scale / ratio;
+  ref.overload = mon->overload;
+  ref.repeats = mon->repeats;
+  ref.spread = mon->spread / ratio;
+  ref.dark_repeats = mdark->repeats;
+  ref.dark_spread = mdark->spread / ratio;
+  daemon::ReferenceRecord rr;
+  rr.run_id = run_id;
+  rr.kind = "reference";
+  rr.rig_time = now;
+  rr.signal = ref.signal;
+  rr.signal_std = ref.spread;
+  rr.range = mrange;
+  rr.gain = ref.gain;
+  refs_.reference_id = store_.add_reference(rr);
+  refs_.reference = ref;
+  refs_.measured_since = 0;
+  const double net = (ref.signal - ref.dark) / ref.gain;
+  event(run_id, "reference", "incident reference and dark measured",
+        json{{"reference", net}, {"dark", refs_.dark}}.dump());
+  if (refs_.first_reference_net == 0) {
+    refs_.first_reference_net = net;
+  } else {
+    const double drift = net / refs_.first_reference_net - 1.0;
+    if (std::abs(drift) > plan.drift_limit) {
+      refs_.first_reference_net = net;  // resuming accepts the new level
+      return error_of(gd::ErrorKind::device_fault,
+                      "source power drifted by " + std::to_string(100.0 * drift) + " % (limit " +
+                          std::to_string(100.0 * plan.drift_limit) +
+                          " %): check the source, then resume (the reference is re-measured)",
+                      false);
+    }
+  }
+  return gd::ok_status();
+}
+
+gd::Status Engine::move_axes(const ga::AxisAngles& target, double& position_error,
+                             std::string& readback_json) {
+  for (size_t k = 0; k < hardware_.axis_count(); ++k) {
+    const double angle = angle_for(target, hardware_.axis_config(k).role);
+    if (auto st = hardware_.axis(k).move_to(angle); !st) return st;
+  }
+  const double deadline = rig_now() + options_.move_timeout;
+  while (true) {
+    bool done = true;
+    json readback;
+    position_error = 0;
+    for (size_t k = 0; k < hardware_.axis_count(); ++k) {
+      auto state = hardware_.axis(k).poll();
+      if (!state) return state.error();
+      const auto& config = hardware_.axis_config(k);
+      if (!state->homed) {
+        homed_ = false;
+        return error_of(gd::ErrorKind::not_homed,
+                        "axis " + hardware_.describe_axis(k) + " lost its homing (controller reset?)", true);
+      }
+      if (state->faults.any()) {
+        std::string what = state->faults.stall ? "stalled"
+                           : state->faults.limit ? "hit a limit switch"
+                           : state->faults.following_error ? "reported a following error"
+                                                           : "lost communication";
+        homed_ = false;  // a faulted controller's position is re-established by homing
+        return error_of(gd::ErrorKind::device_fault, "axis " + hardware_.describe_axis(k) + " " + what, true);
+      }
+      if (state->moving || !state->in_position) done = false;
+      const double want = angle_for(target, config.role);
+      position_error = std::max(position_error, std::abs(state->position - want));
+      readback[config.name] = ga::rad_to_deg(state->position);
+    }
+    if (done) {
+      readback_json = readback.dump();
+      return gd::ok_status();
+    }
+    if (rig_now() > deadline)
+      return error_of(gd::ErrorKind::timeout, "axes did not reach their targets in time", true);
+    // Poll period: the controller is moving; interruptible so an abort or pause lands at once.
+    rig_sleep(std::max(options_.poll_interval, 0.001 * options_.time_scale));
+  }
+}
+
+bool Engine::wait_for_resume(std::int64_t run_id) {
+  // The worker loop picks the run again when its state returns to running.
+  (void)run_id;
+  return true;
+}
+
+void Engine::run_one(std::int64_t run_id) {
+  auto run = store_.run(run_id);
+  if (!run) return;
+  daemon::Plan plan;
+  try {
+    plan = daemon::parse_plan(run->plan_toml, run->plan_name + ".toml", rig_);
+  } catch (const std::exception& e) {
+    suspend(run_id, RunState::failed, std::string("stored plan no longer parses: ") + e.what());
+    return;
+  }
+  const bool resumed = run->state == RunState::running && run->cursor > 0;
+  if (run->state == RunState::queued) {
+    store_.set_state(run_id, RunState::running, "");
+    event(run_id, "state", "running", json{{"state", "running"}}.dump());
+  }
+  const auto points = store_.planned_points(run_id);
+  const double started = rig_now();
+  {
+    std::lock_guard lock(mutex_);
+    command_ = Command::none;
+    status_ = EngineStatus{};
+    status_.state = "running";
+    status_.run_id = run_id;
+    status_.points_total = static_cast<std::int64_t>(points.size());
+    status_.points_done = run->cursor;
+    status_.estimated_left = run->estimated_rig_time;
+  }
+  refs_ = References{};
+  if (resumed) event(run_id, "state", "resuming at point " + std::to_string(run->cursor));
+
+  try {
+    if (auto st = prepare_hardware(run_id); !st) {
+      suspend(run_id, RunState::suspended, st.error().describe());
+      return;
+    }
+    set_status([](EngineStatus& s) { s.state = "running"; s.reason.clear(); });
+    // The plan's integration time, auto-range on every instrument (the driver waits out each
+    // range change's settle time).
+    for (gd::Detector* d : {&hardware_.detector(), hardware_.monitor()}) {
+      if (!d) continue;
+      gd::Status st = d->set_integration(plan.integration);
+      if (st) st = d->set_auto_range(true);
+      if (!st) {
+        suspend(run_id, RunState::suspended, "detector: " + st.error().describe());
+        return;
+      }
+    }
+    if (auto st = measure_references(run_id, plan); !st) {
+      suspend(run_id, RunState::suspended, st.error().describe());
+      return;
+    }
+    bool retaken = resumed;
+    for (std::int64_t idx = run->cursor; idx < static_cast<std::int64_t>(points.size()); ++idx) {
+      check_interrupt();
+      const daemon::PlannedPoint& p = points[static_cast<size_t>(idx)];
+      daemon::SampleRecord s;
+      s.run_id = run_id;
+      s.point_index = idx;
+      s.rig_time = rig_now();
+      s.readback_json = "{}";
+      s.dark_id = refs_.dark_id;
+      s.reference_id = refs_.reference_id;
+      if (p.masked) {
+        s.flags = daemon::kFlagMasked;
+        store_.commit_sample(s, idx + 1);
+        continue;
+      }
+      if (plan.reference_every > 0 && refs_.measured_since >= plan.reference_every) {
+        if (auto st = measure_references(run_id, plan); !st) {
+          suspend(run_id, RunState::suspended, st.error().describe());
+          return;
+        }
+        s.dark_id = refs_.dark_id;
+        s.reference_id = refs_.reference_id;
+      }
+      const ga::AxisAngles target = axes_from_json(p.axes_json);
+      ga::Reading reading;
+      int range = 0;
+      double position_error = 0;
+      std::string readback;
+      int retries = 0;
+      while (true) {
+        gd::Status st = move_axes(target, position_error, readback);
+        if (st) {
+          double settle = 0;
+          for (const auto& a : rig_.axes) settle = std::max(settle, a.settle);
+          rig_sleep(settle);
+          auto r = read_detector(hardware_.detector(), plan.repeats, false, rig_.detector, range);
+          if (r) {
+            reading = *r;
+            break;
+          }
+          st = r.error();
+        }
+        if (!st.error().retryable || retries >= plan.retries) {
+          suspend(run_id, RunState::suspended,
+                  "point " + std::to_string(idx) + ": " + st.error().describe() + " after " +
+                      std::to_string(retries) + " retries; fix the cause, then resume");
+          return;
+        }
+        ++retries;
+        event(run_id, "fault", "point " + std::to_string(idx) + ": " + st.error().describe() + "; retrying",
+              json{{"point", idx}, {"retry", retries}}.dump());
+        if (!homed_) {
+          if (auto h = prepare_hardware(run_id); !h) {
+            suspend(run_id, RunState::suspended, h.error().describe());
+            return;
+          }
+          set_status([](EngineStatus& x) { x.state = "running"; });
+        }
+      }
+      reading.dark = refs_.dark;
+      reading.dark_repeats = static_cast<unsigned>(refs_.dark_repeats);
+      reading.dark_spread = refs_.dark_spread;
+      ga::ReductionInput in;
+      in.scatter = reading;
+      in.reference = refs_.reference;
+      const ga::MeasurementPoint mp{ga::deg_to_rad(p.theta_i),
+                                    ga::parse_medium(p.lit_from).value_or(ga::Medium::air),
+                                    ga::deg_to_rad(p.theta_o),
+                                    ga::parse_lobe(p.side).value_or(ga::Lobe::transmission),
+                                    ga::deg_to_rad(p.phi_o), 0.0};
+      in.geometry = ga::scatter_case(ga::directions_from_point(mp));
+      in.optics = optics_of(rig_);
+      in.noise.read_noise = refs_.dark_spread;
+      in.noise.integration_time = plan.integration;
+      in.noise.relative = 0.0;
+      in.noise.noise_floor = 3.0 * refs_.dark_spread / std::max(reading.gain, 1e-300);
+      const auto reduced = ga::reduce(in);
+      if (const auto* why = std::get_if<std::string>(&reduced)) {
+        suspend(run_id, RunState::suspended, "point " + std::to_string(idx) + ": reduction refused: " + *why);
+        return;
+      }
+      const ga::Reduced& r = std::get<ga::Reduced>(reduced);
+      s.rig_time = rig_now();
+      s.raw_signal = reading.signal;
+      s.raw_std = reading.spread;
+      s.repeats = static_cast<int>(reading.repeats);
+      s.range = range;
+      s.gain = reading.gain;
+      s.bsdf = r.bsdf;
+      s.bsdf_sigma = r.u_bsdf;
+      s.cos_corrected = r.cc_bsdf;
+      s.readback_json = readback;
+      s.retries = retries;
+      s.position_error = ga::rad_to_deg(position_error);
+      if (r.flags & ga::reduction_flag::overload) s.flags |= daemon::kFlagOverload;
+      if (r.flags & ga::reduction_flag::below_noise_floor) s.flags |= daemon::kFlagBelowFloor;
+      if (retries > 0) s.flags |= daemon::kFlagFaulted;
+      if (retaken) s.flags |= daemon::kFlagRetaken;
+      retaken = false;
+      double window = 0;
+      for (const auto& a : rig_.axes) window = std::max(window, a.in_position_window);
+      if (position_error > window) s.flags |= daemon::kFlagPositionError;
+      store_.commit_sample(s, idx + 1);
+      ++refs_.measured_since;
+      const double spent = rig_now() - started;
+      set_status([&](EngineStatus& x) {
+        x.points_done = idx + 1;
+        x.last_point = idx;
+        x.last_bsdf = r.bsdf;
+        x.rig_time = spent;
+        const double per_point = spent / static_cast<double>(idx + 1 - run->cursor);
+        x.estimated_left = per_point * static_cast<double>(points.size() - static_cast<size_t>(idx) - 1);
+      });
+      const EngineStatus now = status();
+      event(run_id, "point", "point " + std::to_string(idx) + " stored",
+            json{{"point", idx}, {"done", now.points_done}, {"total", now.points_total},
+                 {"bsdf", r.bsdf}, {"sigma", r.u_bsdf}, {"flags", s.flags},
+                 {"rig_time", now.rig_time}, {"estimated_left", now.estimated_left}}
+                .dump());
+    }
+    store_.set_state(run_id, RunState::completed, "");
+    set_status([](EngineStatus& x) { x.state = "idle"; x.estimated_left = 0; });
+    event(run_id, "state", "completed",
+          json{{"state", "completed"}, {"rig_time", rig_now() - started}}.dump());
+  } catch (const Interrupted&) {
+    Command command;
+    bool stopping;
+    {
+      std::lock_guard lock(mutex_);
+      command = command_;
+      command_ = Command::none;
+      stopping = shutdown_;
+    }
+    if (estop_) {
+      suspend(run_id, RunState::paused,
+              "emergency stop: every axis was stopped; resume re-homes the axes and re-takes the point");
+    } else if (command == Command::abort) {
+      for (size_t k = 0; k < hardware_.axis_count(); ++k) (void)hardware_.axis(k).stop();
+      store_.set_state(run_id, RunState::aborted, "aborted by the operator");
+      set_status([](EngineStatus& x) { x.state = "idle"; });
+      event(run_id, "state", "aborted", json{{"state", "aborted"}}.dump());
+    } else if (command == Command::pause) {
+      suspend(run_id, RunState::paused, "paused by the operator; resume to continue at the next point");
+    } else if (stopping) {
+      event(run_id, "state", "goniod stopping: the run resumes at its next point when goniod restarts");
+    }
+  } catch (const daemon::StoreError& e) {
+    suspend(run_id, RunState::suspended,
+            std::string("cannot store: ") + e.what() +
+                (e.retryable() ? " - free disk space or fix the database, then resume" : ""));
+  }
+}
+
+}  // namespace gonio::goniod

@@ -1,0 +1,132 @@
+// The run engine: turns a stored, checked run into motion, readings and committed samples, one
+// point at a time, on one worker thread. Commands (pause, resume, abort, emergency stop) arrive
+// from the API threads and take effect between steps, or at once for the emergency stop.
+// Every sample commits with the run's cursor, so a restart resumes at the first missing point.
+#pragma once
+
+#include <atomic>
+#include <condition_variable>
+#include <cstdint>
+#include <functional>
+#include <mutex>
+#include <optional>
+#include <string>
+#include <thread>
+
+#include "gonio/analysis/reduction.hpp"
+#include "gonio/daemon/plan.hpp"
+#include "gonio/daemon/store.hpp"
+#include "hardware.hpp"
+
+namespace gonio::goniod {
+
+struct EngineOptions {
+  double time_scale = 1.0;      // rig seconds per wall second: 1 on hardware, gonio-sim's --time-scale
+  double poll_interval = 0.01;  // rig seconds between axis polls while moving
+  double move_timeout = 120.0;  // rig seconds a single move may take before it counts as stalled
+  double home_timeout = 300.0;  // rig seconds for homing every axis
+  std::string validate() const;
+};
+
+// What the API and the event stream show. Rig time is the engine's clock scaled by time_scale.
+struct EngineStatus {
+  std::string state = "idle";  // idle | connecting | homing | running | paused | suspended
+  std::int64_t run_id = 0;
+  std::int64_t points_done = 0, points_total = 0;
+  double rig_time = 0;       // seconds of rig time spent on the current run
+  double estimated_left = 0; // seconds of rig time, from the planner's model
+  double last_bsdf = 0;      // 1/sr, of the last stored sample
+  std::int64_t last_point = -1;
+  std::string reason;        // why paused or suspended, and what to do
+  bool estopped = false;
+};
+
+// An event for the store's log and the live stream.
+using EventSink = std::function<void(const daemon::EventRecord&)>;
+
+class Engine {
+ public:
+  Engine(const protocol::Rig& rig, Hardware& hardware, daemon::Store& store, EventSink events,
+         EngineOptions options);
+  ~Engine();
+  Engine(const Engine&) = delete;
+  Engine& operator=(const Engine&) = delete;
+
+  // Starts the worker. A run found `running` in the store (goniod was killed) resumes at its
+  // cursor after re-homing; paused and suspended runs wait for resume.
+  void start();
+  // Stops the worker after the point in flight is stored (or abandoned before its commit); the
+  // run stays `running` in the store so the next start resumes it.
+  void shutdown();
+
+  // Creates the run (points and plan stored in one transaction) and queues it.
+  std::int64_t submit(const daemon::Plan& plan, const daemon::ExpandedPlan& expanded,
+                      const std::string& plan_text);
+
+  // Each returns an empty string when accepted, else why not (for a 409 answer).
+  std::string pause(std::int64_t run_id);
+  std::string resume(std::int64_t run_id);
+  std::string abort(std::int64_t run_id);
+  // Stops every axis at once (CONTROL = 5 on each), from the calling thread, then pauses the run.
+  // Positions are not trusted afterwards: the next resume re-homes.
+  void emergency_stop();
+
+  EngineStatus status() const;
+
+ private:
+  enum class Command { none, pause, abort };
+  struct Interrupted {};  // thrown inside a point when a pause, abort, estop or shutdown arrives
+
+  void worker();
+  void run_one(std::int64_t run_id);
+  bool wait_for_resume(std::int64_t run_id);  // false: aborted or shutting down
+  void suspend(std::int64_t run_id, daemon::RunState state, const std::string& reason);
+  void set_status(const std::function<void(EngineStatus&)>& change);
+  void event(std::int64_t run_id, const std::string& kind, const std::string& message,
+             const std::string& data_json = "{}");
+
+  double rig_now() const;               // rig seconds since the engine started
+  void rig_sleep(double rig_seconds);   // interruptible; throws Interrupted
+  void check_interrupt();               // throws Interrupted
+
+  drivers::Status prepare_hardware(std::int64_t run_id);
+  drivers::Status move_axes(const analysis::AxisAngles& target, double& position_error,
+                            std::string& readback_json);
+  // Mean, spread and range of `repeats` readings on one range (a range change restarts them).
+  drivers::Result<analysis::Reading> read_detector(drivers::Detector& d, int repeats, bool dark,
+                                                   const protocol::DetectorConfig& config,
+                                                   int& range);
+  // Dark and incident-beam reference through the beam monitor; stores both and checks drift.
+  drivers::Status measure_references(std::int64_t run_id, const daemon::Plan& plan);
+
+  // The references in force for the current run.
+  struct References {
+    std::int64_t dark_id = 0, reference_id = 0;
+    double dark = 0, dark_spread = 0;
+    int dark_repeats = 1;
+    analysis::Reading reference;
+    double first_reference_net = 0;  // for the drift check
+    int measured_since = 0;          // points since the last reference
+  } refs_;
+
+  const protocol::Rig& rig_;
+  Hardware& hardware_;
+  daemon::Store& store_;
+  EventSink events_;
+  EngineOptions options_;
+  std::chrono::steady_clock::time_point epoch_;
+
+  mutable std::mutex mutex_;
+  std::condition_variable wake_;
+  EngineStatus status_;
+  Command command_ = Command::none;
+  std::int64_t command_run_ = 0;
+  bool resume_requested_ = false;
+  bool shutdown_ = false;
+  std::atomic<bool> estop_{false};
+  bool connected_ = false;
+  bool homed_ = false;  // since start, the last controller fault or emergency stop
+  std::thread thread_;
+};
+
+}  // namespace gonio::goniod

@@ -1,0 +1,189 @@
+#include "hardware.hpp"
+
+#include <chrono>
+#include <thread>
+
+#include "gonio/drivers/scpi_detector.hpp"
+#include "gonio/drivers/serial_transport.hpp"
+#include "gonio/drivers/tcp_transport.hpp"
+#include "gonio/drivers/usbtmc_transport.hpp"
+
+namespace gonio::goniod {
+namespace {
+
+namespace gd = gonio::drivers;
+namespace gm = gonio::drivers::modbus;
+namespace gp = gonio::protocol;
+
+gd::DeviceError config_error(const std::string& message) {
+  gd::DeviceError e;
+  e.kind = gd::ErrorKind::invalid_argument;
+  e.message = message;
+  return e;
+}
+
+// The detector's transport from its rig-file table. Throws nothing: a bad endpoint was refused
+// when the rig file was parsed.
+std::unique_ptr<gd::LineTransport> make_transport(const gp::DetectorConfig& c) {
+  switch (c.transport) {
+    case gp::DetectorTransport::tcp: {
+      auto options = gd::parse_tcp_endpoint(c.endpoint);
+      return std::make_unique<gd::TcpTransport>(options ? *options : gd::TcpTransportOptions{});
+    }
+    case gp::DetectorTransport::serial: {
+      auto options = gd::parse_serial_endpoint(c.endpoint);
+      gd::SerialTransportOptions o = options ? *options : gd::SerialTransportOptions{};
+      if (c.baud > 0) o.baud = c.baud;
+      return std::make_unique<gd::SerialTransport>(o);
+    }
+    case gp::DetectorTransport::usbtmc: {
+      auto options = gd::parse_usbtmc_endpoint(c.endpoint);
+      return std::make_unique<gd::UsbtmcTransport>(options ? *options : gd::UsbtmcTransportOptions{});
+    }
+  }
+  return nullptr;
+}
+
+std::unique_ptr<gd::Detector> make_detector(const gp::DetectorConfig& c) {
+  gd::ScpiDetectorOptions options;
+  options.identity_prefix = c.identity;
+  options.range_settle = c.range_settle;
+  options.timeout = c.timeout;
+  return std::make_unique<gd::ScpiDetector>(make_transport(c), options);
+}
+
+}  // namespace
+
+Hardware::Hardware(const gp::Rig& rig, gd::LogSink log) : rig_(rig) {
+  gm::LinkOptions options;
+  options.log = std::move(log);
+  // One link per distinct endpoint: axes on one controller box share its connection.
+  std::vector<std::string> endpoints;
+  for (const gp::AxisConfig& axis : rig.axes) {
+    const std::string key = std::string(gp::to_string(axis.driver)) + " " + axis.endpoint;
+    size_t index = 0;
+    while (index < endpoints.size() && endpoints[index] != key) ++index;
+    if (index == endpoints.size()) {
+      endpoints.push_back(key);
+      gd::Result<std::shared_ptr<gm::ModbusLink>> link = [&] {
+        if (axis.driver == gp::AxisDriver::modbus_tcp) {
+          const gp::HostPort hp = gp::split_host_port(axis.endpoint);
+          return gm::ModbusLink::tcp(gm::TcpEndpoint{hp.host, hp.port}, options);
+        }
+        gm::RtuEndpoint rtu;
+        rtu.device = axis.endpoint;
+        rtu.baud = axis.baud;
+        return gm::ModbusLink::rtu(rtu, options);
+      }();
+      links_.push_back(link ? *link : nullptr);
+    }
+    axis_link_.push_back(index);
+    gm::RegisterProfile profile = gm::builtin_profile(axis.profile).value_or(gm::RegisterProfile{});
+    profile.word_order = axis.word_order == gp::WordOrder::high_first ? gm::WordOrder::high_first
+                                                                      : gm::WordOrder::low_first;
+    profile.steps_per_degree = axis.steps_per_radian * (3.14159265358979323846 / 180.0);
+    axes_.push_back(links_[index] ? std::make_unique<gm::ModbusAxis>(links_[index], axis.unit, profile)
+                                  : nullptr);
+  }
+  detector_ = make_detector(rig.detector);
+  if (rig.monitor) monitor_ = make_detector(rig.monitor->instrument);
+}
+
+Status Hardware::connect() {
+  for (size_t k = 0; k < axes_.size(); ++k) {
+    const gp::AxisConfig& c = rig_.axes[k];
+    if (!axes_[k]) return config_error("axis " + c.name + ": its link could not be created");
+    gd::AxisSettings s;
+    s.speed = c.speed;
+    s.acceleration = c.acceleration;
+    s.soft_min = c.soft_limits.min;
+    s.soft_max = c.soft_limits.max;
+    s.backlash = c.backlash;
+    s.backlash_side = c.backlash_side == gp::BacklashSide::below ? +1 : -1;
+    s.in_position_window = c.in_position_window;
+    if (auto st = axes_[k]->configure(s); !st) {
+      gd::DeviceError e = st.error();
+      e.message = "axis " + describe_axis(k) + ": " + e.message +
+                  " (check that the controller is powered and the rig file's endpoint and unit)";
+      return e;
+    }
+  }
+  if (auto info = detector_->configure(); !info) {
+    gd::DeviceError e = info.error();
+    e.message = "detector: " + e.message + " (check the detector's cable, power and the rig file's [detector])";
+    return e;
+  } else if (info->full_scale.size() != rig_.detector.ranges.size()) {
+    return config_error("detector reports " + std::to_string(info->full_scale.size()) +
+                        " ranges but the rig file lists " + std::to_string(rig_.detector.ranges.size()) +
+                        ": correct [detector] ranges and gains");
+  }
+  if (monitor_) {
+    if (auto info = monitor_->configure(); !info) {
+      gd::DeviceError e = info.error();
+      e.message = "beam monitor: " + e.message + " (check the rig file's [monitor])";
+      return e;
+    }
+  }
+  return gd::ok_status();
+}
+
+Status Hardware::home_all(double timeout_seconds, const std::function<bool()>& cancelled) {
+  for (size_t k = 0; k < axes_.size(); ++k) {
+    if (rig_.axes[k].absolute_encoder) continue;
+    if (auto st = axes_[k]->clear_faults(); !st) return st;
+    if (auto st = axes_[k]->home(); !st) return st;
+  }
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_seconds);
+  while (true) {
+    bool all = true;
+    for (size_t k = 0; k < axes_.size(); ++k) {
+      auto state = axes_[k]->poll();
+      if (!state) return state.error();
+      if (state->faults.any()) {
+        gd::DeviceError e;
+        e.kind = gd::ErrorKind::device_fault;
+        e.message = "axis " + describe_axis(k) + " faulted while homing: check the home switch and limits";
+        return e;
+      }
+      if (!state->homed || state->moving) all = false;
+    }
+    if (all) return gd::ok_status();
+    if (cancelled && cancelled()) {
+      gd::DeviceError e;
+      e.kind = gd::ErrorKind::invalid_argument;
+      e.message = "homing cancelled";
+      return e;
+    }
+    if (std::chrono::steady_clock::now() > deadline) {
+      gd::DeviceError e;
+      e.kind = gd::ErrorKind::timeout;
+      e.retryable = true;
+      e.message = "homing did not finish in time: check that every axis can reach its home switch";
+      return e;
+    }
+    std::this_thread::sleep_for(std::chrono::milliseconds(2));  // poll period, not a readiness wait
+  }
+}
+
+Status Hardware::emergency_stop() {
+  Status result = gd::ok_status();
+  for (size_t k = 0; k < axes_.size(); ++k) {
+    if (!axes_[k]) continue;
+    if (auto st = axes_[k]->emergency_stop(); !st && result) result = st;
+  }
+  return result;
+}
+
+std::string Hardware::describe_axis(size_t k) const {
+  const gp::AxisConfig& c = rig_.axes[k];
+  return c.name + " (unit " + std::to_string(c.unit) + ", " + c.endpoint + ")";
+}
+
+std::string Hardware::link_stats() const {
+  std::string out;
+  for (const auto& link : links_)
+    if (link) out += link->name() + ": " + link->stats().summary() + "\n";
+  return out;
+}
+
+}  // namespace gonio::goniod

@@ -1,0 +1,57 @@
+// The rig's devices, built from the rig file and nothing else: goniod opens only the links,
+// axes and detectors the rig file names. Identity is checked on connect; no axis position is
+// trusted until the axis is homed (or, with an absolute encoder, reports itself homed).
+#pragma once
+
+#include <memory>
+#include <string>
+#include <vector>
+
+#include "gonio/drivers/axis.hpp"
+#include "gonio/drivers/detector.hpp"
+#include "gonio/drivers/modbus_axis.hpp"
+#include "gonio/drivers/modbus_log.hpp"
+
+#include <functional>
+#include "gonio/protocol/rig.hpp"
+
+namespace gonio::goniod {
+
+using drivers::Status;
+
+class Hardware {
+ public:
+  // Creates the drivers; connects nothing yet.
+  explicit Hardware(const protocol::Rig& rig, drivers::LogSink log);
+
+  // Connects every device, configures the axes (speed, acceleration, window, limits, backlash)
+  // and checks each identity against the rig file. The error names the device and what to do.
+  Status connect();
+
+  // Homes every axis without an absolute encoder (all at once) and waits until homed.
+  Status home_all(double timeout_seconds, const std::function<bool()>& cancelled);
+
+  std::size_t axis_count() const { return axes_.size(); }
+  drivers::modbus::ModbusAxis& axis(std::size_t k) { return *axes_[k]; }
+  const protocol::AxisConfig& axis_config(std::size_t k) const { return rig_.axes[k]; }
+  drivers::Detector& detector() { return *detector_; }
+  drivers::Detector* monitor() { return monitor_.get(); }
+
+  // CONTROL = 5 on every axis, each attempted even if another fails. Thread-safe against a
+  // move in progress: each link serialises requests, so this lands within one request time.
+  Status emergency_stop();
+
+  // "sample (unit 1, tcp 127.0.0.1:15020)": for messages.
+  std::string describe_axis(std::size_t k) const;
+  std::string link_stats() const;
+
+ private:
+  const protocol::Rig& rig_;
+  std::vector<std::shared_ptr<drivers::modbus::ModbusLink>> links_;
+  std::vector<std::unique_ptr<drivers::modbus::ModbusAxis>> axes_;
+  std::vector<std::size_t> axis_link_;
+  std::unique_ptr<drivers::Detector> detector_;
+  std::unique_ptr<drivers::Detector> monitor_;
+};
+
+}  // namespace gonio::goniod

@@ -1,0 +1,142 @@
+// goniod: the gonio control and acquisition daemon. Initialises in dependency order (rig file,
+// token, store, devices, engine, API), finalises in reverse; signals are taken by one thread with
+// sigwait, so no handler does more than the kernel's own bookkeeping (design.md example 8).
+#include <CLI/CLI.hpp>
+#include <pthread.h>
+#include <signal.h>
+#include <spdlog/sinks/stdout_color_sinks.h>
+#include <spdlog/spdlog.h>
+#include <sys/stat.h>
+#include <unistd.h>
+
+#include <cstdio>
+#include <fstream>
+#include <nlohmann/json.hpp>
+#include <thread>
+
+#include "api.hpp"
+#include "engine.hpp"
+#include "gonio/daemon/store.hpp"
+#include "gonio/protocol/rig.hpp"
+#include "gonio/protocol/version.hpp"
+#include "hardware.hpp"
+
+namespace {
+
+// Reads the bearer token; refuses a file that others may read (chmod 600 fixes it).
+std::string read_token(const std::string& path) {
+  struct stat st {};
+  if (::stat(path.c_str(), &st) != 0)
+    throw std::runtime_error("token file " + path + " does not exist: create it with "
+                             "'umask 077; head -c 32 /dev/urandom | base64 > " + path + "'");
+  if (st.st_mode & (S_IRWXG | S_IRWXO))
+    throw std::runtime_error("token file " + path + " is readable by others: run 'chmod 600 " + path + "'");
+  std::ifstream in(path);
+  std::string token;
+  std::getline(in, token);
+  while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
+  if (token.size() < 16) throw std::runtime_error("token in " + path + " is shorter than 16 characters");
+  return token;
+}
+
+}  // namespace
+
+int main(int argc, char** argv) {
+  CLI::App app{"goniod: gonio control and acquisition daemon"};
+  std::string rig_path, db_path, listen, token_file;
+  double time_scale = 1.0;
+  app.add_option("--rig", rig_path, "rig file (TOML)")->required();
+  app.add_option("--db", db_path, "SQLite database (created if missing)");
+  app.add_option("--listen", listen, "HOST:PORT for the API (default: the rig file's [api] listen; port 0 picks one)");
+  app.add_option("--token-file", token_file, "file holding the bearer token (mode 600)");
+  app.add_option("--time-scale", time_scale,
+                 "rig seconds per wall second: 1 on hardware; gonio-sim's --time-scale on a simulated rig")
+      ->check(CLI::Range(1e-3, 1e4));
+  app.set_version_flag("--version", std::string("goniod ") + gonio::protocol::kSoftwareVersion);
+  try {
+    app.parse(argc, argv);
+  } catch (const CLI::ParseError& e) {
+    return app.exit(e) == 0 ? 0 : 2;
+  }
+
+  auto logger = spdlog::stderr_color_mt("goniod");
+  spdlog::set_default_logger(logger);
+  spdlog::set_pattern("%Y-%m-%dT%H:%M:%S.%e %^%l%$ %v");
+
+  // Block the stop signals in every thread; one thread waits for them.
+  sigset_t stop_signals;
+  sigemptyset(&stop_signals);
+  sigaddset(&stop_signals, SIGINT);
+  sigaddset(&stop_signals, SIGTERM);
+  pthread_sigmask(SIG_BLOCK, &stop_signals, nullptr);
+  ::signal(SIGPIPE, SIG_IGN);  // a client that goes away is a write error, not our death
+
+  gonio::protocol::Rig rig;
+  try {
+    rig = gonio::protocol::load_rig(rig_path);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "goniod: %s\n", e.what());
+    return 2;
+  }
+  if (db_path.empty()) db_path = rig.storage.path;
+  if (listen.empty()) listen = rig.api.listen;
+  if (token_file.empty()) token_file = rig.api.token_file;
+
+  std::string token;
+  gonio::protocol::HostPort where;
+  try {
+    token = read_token(token_file);
+    where = gonio::protocol::split_host_port(listen);
+  } catch (const std::exception& e) {
+    std::fprintf(stderr, "goniod: %s\n", e.what());
+    return 2;
+  }
+
+  try {
+    gonio::daemon::Store store(db_path);
+    gonio::goniod::Hardware hardware(rig, [](gonio::drivers::LogLevel level, const std::string& m) {
+      switch (level) {
+        case gonio::drivers::LogLevel::debug: spdlog::debug("{}", m); break;
+        case gonio::drivers::LogLevel::info: spdlog::info("{}", m); break;
+        case gonio::drivers::LogLevel::warning: spdlog::warn("{}", m); break;
+        case gonio::drivers::LogLevel::error: spdlog::error("{}", m); break;
+      }
+    });
+    gonio::goniod::EventHub hub;
+    gonio::goniod::EngineOptions options;
+    options.time_scale = time_scale;
+    gonio::goniod::Engine engine(rig, hardware, store, [&hub](const gonio::daemon::EventRecord& e) {
+      spdlog::info("run {}: {}: {}", e.run_id, e.kind, e.message);
+      hub.publish(e);
+    }, options);
+    gonio::goniod::Api api(rig, store, engine, hub, token);
+    const int port = api.bind(where.host, where.port);
+    engine.start();
+
+    std::thread signals([&] {
+      int sig = 0;
+      sigwait(&stop_signals, &sig);
+      spdlog::info("signal {}: stopping (the point in flight is stored or re-taken on restart)", sig);
+      api.stop();
+    });
+    std::printf("%s\n", nlohmann::json{{"ready", true},
+                                       {"listen", where.host + ":" + std::to_string(port)},
+                                       {"pid", ::getpid()},
+                                       {"db", db_path}}
+                            .dump()
+                            .c_str());
+    std::fflush(stdout);
+    spdlog::info("goniod {} serving {} on {}:{}", gonio::protocol::kSoftwareVersion, rig.name, where.host, port);
+    api.serve();
+    engine.shutdown();
+    if (signals.joinable()) {
+      pthread_kill(signals.native_handle(), SIGTERM);  // wakes sigwait if the API stopped by itself
+      signals.join();
+    }
+    spdlog::info("goniod stopped");
+  } catch (const std::exception& e) {
+    spdlog::error("{}", e.what());
+    return 1;
+  }
+  return 0;
+}

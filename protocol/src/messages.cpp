@@ -1,0 +1,75 @@
+#include "gonio/protocol/messages.hpp"
+
+#include <stdexcept>
+
+namespace gonio::protocol {
+
+const char* to_string(ErrorCode code) {
+  switch (code) {
+    case ErrorCode::bad_request: return "bad_request";
+    case ErrorCode::unauthorized: return "unauthorized";
+    case ErrorCode::not_found: return "not_found";
+    case ErrorCode::conflict: return "conflict";
+    case ErrorCode::too_large: return "too_large";
+    case ErrorCode::plan_refused: return "plan_refused";
+    case ErrorCode::internal: return "internal";
+  }
+  return "internal";
+}
+
+int http_status(ErrorCode code) {
+  switch (code) {
+    case ErrorCode::bad_request: return 400;
+    case ErrorCode::unauthorized: return 401;
+    case ErrorCode::not_found: return 404;
+    case ErrorCode::conflict: return 409;
+    case ErrorCode::too_large: return 413;
+    case ErrorCode::plan_refused: return 422;
+    case ErrorCode::internal: return 500;
+  }
+  return 500;
+}
+
+nlohmann::json to_json(const ErrorMessage& e) {
+  return {{"error", {{"code", to_string(e.code)}, {"message", e.message}}}};
+}
+
+std::optional<ErrorMessage> error_from_json(const nlohmann::json& j) {
+  if (!j.is_object() || !j.contains("error") || !j["error"].is_object()) return std::nullopt;
+  const auto& e = j["error"];
+  ErrorMessage out;
+  const std::string code = e.value("code", "internal");
+  for (ErrorCode c : {ErrorCode::bad_request, ErrorCode::unauthorized, ErrorCode::not_found,
+                      ErrorCode::conflict, ErrorCode::too_large, ErrorCode::plan_refused,
+                      ErrorCode::internal})
+    if (code == to_string(c)) out.code = c;
+  out.message = e.value("message", "");
+  return out;
+}
+
+SubmitRequest submit_request_from_json(const nlohmann::json& j) {
+  if (!j.is_object()) throw std::invalid_argument("the body must be a JSON object");
+  SubmitRequest r;
+  for (const auto& [key, value] : j.items()) {
+    if (key == "plan_toml") {
+      if (!value.is_string()) throw std::invalid_argument("'plan_toml' must be a string");
+      r.plan_toml = value.get<std::string>();
+    } else if (key == "plan_name") {
+      if (!value.is_string()) throw std::invalid_argument("'plan_name' must be a string");
+      r.plan_name = value.get<std::string>();
+    } else if (key == "dry_run") {
+      if (!value.is_boolean()) throw std::invalid_argument("'dry_run' must be true or false");
+      r.dry_run = value.get<bool>();
+    } else {
+      throw std::invalid_argument("unknown field '" + key + "' (known: plan_toml, plan_name, dry_run)");
+    }
+  }
+  if (r.plan_toml.empty()) throw std::invalid_argument("missing field 'plan_toml' (the plan file's text)");
+  return r;
+}
+
+nlohmann::json to_json(const SubmitRequest& r) {
+  return {{"plan_toml", r.plan_toml}, {"plan_name", r.plan_name}, {"dry_run", r.dry_run}};
+}
+
+}  // namespace gonio::protocol

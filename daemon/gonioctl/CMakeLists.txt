@@ -1,3 +1,6 @@
-# gonioctl: the operator's command line. Offline physics commands need only analysis/.
-add_executable(gonioctl main.cpp physics_commands.cpp report.cpp)
-target_link_libraries(gonioctl PRIVATE gonio_analysis gonio_protocol CLI11::CLI11 gonio_warnings)
+# gonioctl: the operator's command line. Each *_commands.cpp registers one family of subcommands.
+file(GLOB GONIOCTL_SOURCES CONFIGURE_DEPENDS *.cpp)
+add_executable(gonioctl ${GONIOCTL_SOURCES})
+target_include_directories(gonioctl PRIVATE ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(gonioctl PRIVATE gonio_analysis gonio_protocol gonio_daemon_common
+  PkgConfig::HTTPLIB CLI11::CLI11 Threads::Threads gonio_warnings)

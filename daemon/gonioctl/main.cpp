@@ -4,6 +4,9 @@
 #include <cstdio>
 
 #include "gonio/protocol/version.hpp"
+#include "client_commands.hpp"
+#include "files_commands.hpp"
+#include "fit_commands.hpp"
 #include "physics_commands.hpp"
 
 int main(int argc, char** argv) {
@@ -12,6 +15,9 @@ int main(int argc, char** argv) {
   app.require_subcommand(1);
   int exit_code = 0;
   gonio::cli::add_physics_commands(app, exit_code);
+  gonio::cli::add_client_commands(app, exit_code);
+  gonio::cli::add_fit_commands(app, exit_code);
+  gonio::cli::add_files_commands(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

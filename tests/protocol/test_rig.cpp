@@ -171,6 +171,8 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
                   "min_separation = 15.0\noffset = 180.0\n\n[[forbidden]]");
   text = replaced(text, "relative_noise = 0.002", "relative_noise = 0.002\nmodel = \"beckmann\"\nalpha = 0.023\neta = 1.5\nlit_from = \"glass\"");
   text = replaced(text, "transport = \"tcp\"", "transport = \"serial\"\nbaud = 9600");
+  // The example has a [monitor] over TCP; this test writes its own.
+  text = text.substr(0, text.find("\n# The beam monitor")) + text.substr(text.find("\n[aperture]"));
   text = replaced(text, "[aperture]", "[monitor]\ntransport = \"tcp\"\nendpoint = \"127.0.0.1:0\"\nranges = [1e-6, 1e-5]\nratio = 0.01\n\n[aperture]");
   text = replaced(text, "endpoint = \"127.0.0.1:15025\"", "endpoint = \"/dev/ttyS0\"");
   const gp::Rig rig = gp::parse_rig(text, "full.toml");

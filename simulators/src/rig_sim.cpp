@@ -181,7 +181,10 @@ void RigSim::stop() {
     if (io->pty) io->pty->stop();
     if (io->tcp) io->tcp->stop();
   }
-  if (modbus_) modbus_->stop();
+  if (modbus_) {
+    stopped_stats_ = modbus_->stats();  // the listeners take their counters with them
+    modbus_->stop();
+  }
 }
 
 analysis::AxisAngles RigSim::angles() const {
@@ -226,7 +229,7 @@ nlohmann::json RigSim::ready_json() const {
 }
 
 nlohmann::json RigSim::final_json() const {
-  const ModbusServerStats stats = modbus_->stats();
+  const ModbusServerStats stats = stopped_ ? stopped_stats_ : modbus_->stats();
   nlohmann::json j;
   j["stopped"] = true;
   j["rig_time"] = clock_.now();

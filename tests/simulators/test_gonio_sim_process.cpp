@@ -155,7 +155,7 @@ class LineClient {
 
 std::string rig_with_free_ports(const std::string& dir) {
   std::string text = read_file(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
-  for (const std::string from : {"127.0.0.1:15020", "127.0.0.1:15020", "127.0.0.1:15025"})
+  for (const std::string from : {"127.0.0.1:15020", "127.0.0.1:15020", "127.0.0.1:15025", "127.0.0.1:15026"})
     text.replace(text.find(from), from.size(), "127.0.0.1:0");
   const std::string path = dir + "/rig.toml";
   std::ofstream(path) << text;
@@ -246,6 +246,7 @@ TEST(GonioSimProcess, ServesTheRigAndStopsCleanlyOnSigterm) {
   EXPECT_EQ(final_line["signal"], "SIGTERM");
   EXPECT_GT(final_line["rig_time"].get<double>(), 0.0);
   EXPECT_GE(final_line["detector_queries"].get<int>(), 3);
+  EXPECT_GE(final_line["modbus"]["requests"].get<int>(), 4);  // ident, target, control, polls
   std::filesystem::remove_all(dir);
 }
 

@@ -99,6 +99,7 @@ class RigSim {
   Instrument detector_io_, monitor_io_;
   nlohmann::json modbus_tcp_, modbus_rtu_;
   bool stopped_ = false;
+  ModbusServerStats stopped_stats_;
 };
 
 }  // namespace gonio::sim

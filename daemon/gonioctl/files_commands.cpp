@@ -1,10 +1,151 @@
+// gonioctl export: a run's samples as CSV, Zemax tabular BSDF or pab-opto Mountain text
+// (docs/file-formats.md). Reads GET /v1/runs/{id}, /v1/runs/{id}/samples and /v1/rig; the file
+// writers are the pure ones of gonio/daemon/export.hpp.
 #include "files_commands.hpp"
 
+#include <cmath>
+#include <filesystem>
+#include <fstream>
+#include <iostream>
+#include <memory>
+#include <numbers>
+
+#include "api_client.hpp"
+#include "gonio/daemon/export.hpp"
+
 namespace gonio::cli {
+namespace {
+
+namespace gd = gonio::daemon;
+using nlohmann::json;
+
+struct ExportOptions {
+  std::string url, token_file, run_id, format = "csv", out, side;
+};
+
+double number_or(const json& j, const char* key, double fallback) {
+  return j.contains(key) && j[key].is_number() ? j[key].get<double>() : fallback;
+}
+std::string text_or(const json& j, const char* key, const std::string& fallback) {
+  return j.contains(key) && j[key].is_string() ? j[key].get<std::string>() : fallback;
+}
+
+gd::ExportMetadata metadata_from(const json& run, const json& rig, const std::string& run_id) {
+  gd::ExportMetadata m;
+  m.run_id = run_id;
+  m.software_version = text_or(run, "software_version", "");
+  const json sample = rig.value("sample", json::object());
+  m.sample_name = text_or(sample, "name", "");
+  m.lit_from = text_or(sample, "lit_from", "air");
+  m.btdf_convention = text_or(sample, "btdf_convention", "incident");
+  m.wavelength_nm = number_or(sample, "wavelength", 0.0);  // the API gives nm
+  m.sample_index = number_or(sample, "index", 0.0);
+  m.isotropic = sample.value("isotropic", true);
+  const json aperture = rig.value("aperture", json::object());
+  const double radius = number_or(aperture, "detector_radius", 0.0);      // mm
+  const double distance = number_or(aperture, "detector_distance", 0.0);  // mm
+  if (radius > 0 && distance > 0) {
+    // Solid angle of a circular aperture: 2 pi (1 - cos(half-angle)), half-angle atan(r / d).
+    m.detector_solid_angle_sr = 2.0 * std::numbers::pi * (1.0 - std::cos(std::atan2(radius, distance)));
+  }
+  return m;
+}
+
+std::vector<gd::ExportSample> samples_from(const json& body) {
+  std::vector<gd::ExportSample> out;
+  for (const json& s : body.value("samples", json::array())) {
+    gd::ExportSample x;
+    x.theta_i = number_or(s, "theta_i", 0.0);
+    x.theta_o = number_or(s, "theta_o", 0.0);
+    x.phi_o = number_or(s, "phi_o", 0.0);
+    x.side = text_or(s, "side", "transmission");
+    x.bsdf = number_or(s, "bsdf", 0.0);
+    x.sigma = number_or(s, "bsdf_sigma", 0.0);
+    x.cos_corrected = number_or(s, "cos_corrected", 0.0);
+    x.flags = s.value("flags", 0u);
+    x.masked = s.value("masked", false);
+    out.push_back(x);
+  }
+  return out;
+}
+
+void write_file(const std::filesystem::path& path, const std::string& text) {
+  std::ofstream file(path, std::ios::binary);
+  file << text;
+  file.close();
+  if (!file) throw ClientError(kExitRefused, "cannot write " + path.string() + ": check the folder exists and is writable");
+}
+
+int run_export(const ExportOptions& o) {
+  ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
+  const json run = client.get("/v1/runs/" + o.run_id).json;
+  const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
+  const json rig = client.get("/v1/rig").json;
+  const gd::ExportMetadata metadata = metadata_from(run, rig, o.run_id);
+  const std::vector<gd::ExportSample> samples = samples_from(body);
+  if (samples.empty())
+    throw ClientError(kExitRefused, "run " + o.run_id + " has no samples yet: wait for the sweep, then export");
+
+  if (o.format == "pabopto") {
+    if (o.out.empty()) throw ClientError(kExitUsage, "--format pabopto writes one file per incidence: give --out DIR");
+    std::error_code error;
+    std::filesystem::create_directories(o.out, error);
+    if (error) throw ClientError(kExitRefused, "cannot create " + o.out + ": " + error.message());
+    const auto files = gd::write_pabopto(metadata, samples);
+    for (const auto& [key, text] : files) {
+      const auto path = std::filesystem::path(o.out) / ("run" + o.run_id + "_" + key + ".txt");
+      write_file(path, text);
+      std::cout << path.string() << "\n";
+    }
+    return kExitOk;
+  }
+
+  std::string text;
+  if (o.format == "csv") {
+    text = gd::write_csv(metadata, samples);
+  } else {
+    std::string side = o.side;
+    if (side.empty()) {
+      // The run's transmitted lobe unless it measured reflection only.
+      side = "reflection";
+      for (const auto& s : samples)
+        if (s.side == "transmission" && !s.masked) side = "transmission";
+    }
+    try {
+      text = gd::write_zemax(metadata, gd::zemax_table(samples, side));
+    } catch (const std::invalid_argument& e) {
+      throw ClientError(kExitRefused, std::string(e.what()) + " (choose the other --side)");
+    }
+  }
+  if (o.out.empty()) {
+    std::cout << text;
+  } else {
+    write_file(o.out, text);
+  }
+  return kExitOk;
+}
+
+}  // namespace
 
 void add_files_commands(CLI::App& app, int& exit_code) {
-  (void)app;
-  (void)exit_code;
+  auto options = std::make_shared<ExportOptions>();
+  CLI::App* cmd = app.add_subcommand("export", "write a run's measured BSDF as CSV, Zemax .bsdf or pab-opto text");
+  cmd->add_option("RUN", options->run_id, "run id")->required();
+  cmd->add_option("--format", options->format, "csv (default), zemax or pabopto")
+      ->check(CLI::IsMember({"csv", "zemax", "pabopto"}));
+  cmd->add_option("--out", options->out, "output file (csv, zemax; default stdout) or folder (pabopto)");
+  cmd->add_option("--side", options->side, "zemax: transmission or reflection (default: transmission if measured)")
+      ->check(CLI::IsMember({"transmission", "reflection"}));
+  cmd->add_option("--url", options->url, "goniod's address (else GONIO_URL, the config file, http://127.0.0.1:8750)");
+  cmd->add_option("--token-file", options->token_file, "goniod's token file (else GONIO_TOKEN_FILE)");
+  cmd->callback([options, &exit_code] {
+    try {
+      exit_code = run_export(*options);
+    } catch (const ClientError& e) {
+      std::cerr << "gonioctl export: " << e.what() << "\n";
+      exit_code = e.exit_code();
+    }
+  });
 }
 
 }  // namespace gonio::cli

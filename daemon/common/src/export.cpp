@@ -1,0 +1,473 @@
+#include "gonio/daemon/export.hpp"
+
+#include <algorithm>
+#include <charconv>
+#include <cmath>
+#include <limits>
+#include <numbers>
+#include <set>
+#include <sstream>
+#include <system_error>
+
+namespace gonio::daemon {
+namespace {
+
+// Shortest text that reads back to the same double, so a file round-trips exactly.
+std::string number(double x) {
+  char buffer[64];
+  const auto result = std::to_chars(buffer, buffer + sizeof buffer, x);
+  return std::string(buffer, result.ptr);
+}
+
+std::string_view trim(std::string_view s) {
+  while (!s.empty() && (s.front() == ' ' || s.front() == '\t' || s.front() == '\r')) s.remove_prefix(1);
+  while (!s.empty() && (s.back() == ' ' || s.back() == '\t' || s.back() == '\r')) s.remove_suffix(1);
+  return s;
+}
+
+std::vector<std::string_view> lines_of(std::string_view text) {
+  std::vector<std::string_view> lines;
+  while (!text.empty()) {
+    const std::size_t end = text.find('\n');
+    lines.push_back(text.substr(0, end));
+    if (end == std::string_view::npos) break;
+    text.remove_prefix(end + 1);
+  }
+  return lines;
+}
+
+std::vector<std::string_view> split(std::string_view s, std::string_view separators) {
+  std::vector<std::string_view> parts;
+  std::size_t start = 0;
+  while (start <= s.size()) {
+    const std::size_t end = s.find_first_of(separators, start);
+    parts.push_back(s.substr(start, end == std::string_view::npos ? std::string_view::npos : end - start));
+    if (end == std::string_view::npos) break;
+    start = end + 1;
+  }
+  return parts;
+}
+
+std::vector<std::string_view> words(std::string_view s) {
+  std::vector<std::string_view> out;
+  for (std::string_view w : split(s, " \t\r"))
+    if (!w.empty()) out.push_back(w);
+  return out;
+}
+
+[[noreturn]] void fail(std::size_t line, const std::string& what) {
+  throw ParseError("line " + std::to_string(line) + ": " + what);
+}
+
+double to_double(std::string_view s, std::size_t line, const char* field) {
+  s = trim(s);
+  double x = 0;
+  const auto result = std::from_chars(s.data(), s.data() + s.size(), x);
+  if (result.ec != std::errc() || result.ptr != s.data() + s.size() || !std::isfinite(x))
+    fail(line, std::string(field) + " is not a finite number: '" + std::string(s) + "'");
+  return x;
+}
+
+std::size_t to_count(std::string_view s, std::size_t line, const char* field) {
+  s = trim(s);
+  std::size_t n = 0;
+  const auto result = std::from_chars(s.data(), s.data() + s.size(), n);
+  if (result.ec != std::errc() || result.ptr != s.data() + s.size())
+    fail(line, std::string(field) + " is not a count: '" + std::string(s) + "'");
+  // A table of more than a million angles per axis is not a measurement; refuse before allocating.
+  if (n > 1000000) fail(line, std::string(field) + " count " + std::string(s) + " is too large");
+  return n;
+}
+
+// "# key: value" metadata lines, shared by the CSV and Zemax headers.
+void metadata_lines(std::ostream& out, const ExportMetadata& m) {
+  out << "# run_id: " << m.run_id << "\n"
+      << "# sample_name: " << m.sample_name << "\n"
+      << "# software_version: gonio " << m.software_version << "\n"
+      << "# lit_from: " << m.lit_from << "\n"
+      << "# btdf_convention: " << m.btdf_convention << "\n"
+      << "# wavelength_nm: " << number(m.wavelength_nm) << "\n"
+      << "# detector_solid_angle_sr: " << number(m.detector_solid_angle_sr) << "\n"
+      << "# sample_index: " << number(m.sample_index) << "\n"
+      << "# sample_rotation_deg: " << number(m.sample_rotation_deg) << "\n"
+      << "# isotropic: " << (m.isotropic ? "true" : "false") << "\n";
+}
+
+// Reads one "# key: value" line into `m` (unknown keys are prose and ignored).
+void read_metadata(std::string_view comment, std::size_t line, ExportMetadata& m) {
+  const std::size_t colon = comment.find(':');
+  if (colon == std::string_view::npos) return;
+  const std::string key(trim(comment.substr(0, colon)));
+  const std::string_view value = trim(comment.substr(colon + 1));
+  if (key == "run_id") m.run_id = value;
+  else if (key == "sample_name") m.sample_name = value;
+  else if (key == "software_version") {
+    std::string_view v = value;
+    if (v.starts_with("gonio ")) v.remove_prefix(6);
+    m.software_version = v;
+  } else if (key == "lit_from") m.lit_from = value;
+  else if (key == "btdf_convention") m.btdf_convention = value;
+  else if (key == "wavelength_nm") m.wavelength_nm = to_double(value, line, "wavelength_nm");
+  else if (key == "detector_solid_angle_sr") m.detector_solid_angle_sr = to_double(value, line, key.c_str());
+  else if (key == "sample_index") m.sample_index = to_double(value, line, "sample_index");
+  else if (key == "sample_rotation_deg") m.sample_rotation_deg = to_double(value, line, key.c_str());
+  else if (key == "isotropic") {
+    if (value != "true" && value != "false") fail(line, "isotropic must be true or false");
+    m.isotropic = value == "true";
+  }
+}
+
+constexpr double kDegree = std::numbers::pi / 180.0;
+
+}  // namespace
+
+double polar_azimuth(double theta_o, double phi_o) {
+  double phi = theta_o < 0 ? phi_o + 180.0 : phi_o;
+  phi = std::fmod(phi, 360.0);
+  if (phi < 0) phi += 360.0;
+  return phi;
+}
+
+// ---------------------------------------------------------------- CSV
+
+static constexpr const char* kCsvColumns = "theta_i,theta_o,phi_o,side,bsdf,sigma,cos_corrected,flags,masked";
+
+std::string write_csv(const ExportMetadata& metadata, const std::vector<ExportSample>& samples) {
+  std::ostringstream out;
+  out << "# gonio measured BSDF, CSV (docs/file-formats.md)\n"
+      << "# units: angles in degrees; bsdf, sigma and cos_corrected in 1/sr\n"
+      << "# theta_i: signed angle of the source from the lit side's normal\n"
+      << "# theta_o: signed angle of the detector from the normal of its side (+ = forward)\n"
+      << "# bsdf: f_s(wi, wo), radiometric; cos_corrected: bsdf * cos(theta_o); sigma: 1-sigma of bsdf\n"
+      << "# btdf side convention: 'incident' = f(wi, wo) of the lit side; 'transmitted' = "
+         "f(wo, wi) = f(wi, wo) (eta_i/eta_o)^2\n"
+      << "# flags: bit mask of the stored sample's flags; masked: 1 if the geometry blocked the point\n";
+  metadata_lines(out, metadata);
+  out << kCsvColumns << "\n";
+  for (const ExportSample& s : samples) {
+    out << number(s.theta_i) << ',' << number(s.theta_o) << ',' << number(s.phi_o) << ',' << s.side
+        << ',' << number(s.bsdf) << ',' << number(s.sigma) << ',' << number(s.cos_corrected) << ','
+        << s.flags << ',' << (s.masked ? 1 : 0) << "\n";
+  }
+  return out.str();
+}
+
+CsvFile parse_csv(std::string_view text) {
+  CsvFile file;
+  bool columns_seen = false;
+  std::size_t number_of_line = 0;
+  for (std::string_view raw : lines_of(text)) {
+    ++number_of_line;
+    const std::string_view line = trim(raw);
+    if (line.empty()) continue;
+    if (line.front() == '#') {
+      read_metadata(line.substr(1), number_of_line, file.metadata);
+      continue;
+    }
+    if (!columns_seen) {
+      if (line != kCsvColumns)
+        fail(number_of_line, "expected the column line '" + std::string(kCsvColumns) + "'");
+      columns_seen = true;
+      continue;
+    }
+    const auto cells = split(line, ",");
+    if (cells.size() != 9) fail(number_of_line, "expected 9 comma-separated cells, found " + std::to_string(cells.size()));
+    ExportSample s;
+    s.theta_i = to_double(cells[0], number_of_line, "theta_i");
+    s.theta_o = to_double(cells[1], number_of_line, "theta_o");
+    s.phi_o = to_double(cells[2], number_of_line, "phi_o");
+    s.side = trim(cells[3]);
+    if (s.side != "reflection" && s.side != "transmission")
+      fail(number_of_line, "side must be reflection or transmission, not '" + s.side + "'");
+    s.bsdf = to_double(cells[4], number_of_line, "bsdf");
+    s.sigma = to_double(cells[5], number_of_line, "sigma");
+    s.cos_corrected = to_double(cells[6], number_of_line, "cos_corrected");
+    const double flags = to_double(cells[7], number_of_line, "flags");
+    if (flags < 0 || flags > 4294967295.0 || flags != std::floor(flags))
+      fail(number_of_line, "flags must be an unsigned 32-bit integer");
+    s.flags = static_cast<std::uint32_t>(flags);
+    const std::string_view masked = trim(cells[8]);
+    if (masked != "0" && masked != "1") fail(number_of_line, "masked must be 0 or 1");
+    s.masked = masked == "1";
+    file.samples.push_back(s);
+  }
+  if (!columns_seen) throw ParseError("no column line: is this a gonio CSV export?");
+  return file;
+}
+
+// ---------------------------------------------------------------- Zemax
+
+ZemaxTable zemax_table(const std::vector<ExportSample>& samples, const std::string& side) {
+  struct Point {
+    double theta, azimuth, value;
+  };
+  std::map<double, std::vector<Point>> by_incidence;
+  std::set<double> azimuths, radials;
+  for (const ExportSample& s : samples) {
+    if (s.side != side || s.masked) continue;
+    const double theta = std::abs(s.theta_o);
+    const double azimuth = polar_azimuth(s.theta_o, s.phi_o);
+    by_incidence[s.theta_i].push_back({theta, azimuth, s.bsdf});
+    radials.insert(theta);
+    if (theta > 0) azimuths.insert(azimuth);  // theta 0 has no azimuth: it belongs to every row
+  }
+  if (by_incidence.empty())
+    throw std::invalid_argument("the run has no unmasked " + side + " sample to export");
+  ZemaxTable table;
+  table.scatter_type = side == "reflection" ? "BRDF" : "BTDF";
+  const bool half = std::all_of(azimuths.begin(), azimuths.end(), [](double a) { return a <= 180.0; });
+  if (half) {
+    // In-plane (and any half-circle) data: both halves of the plane of incidence exist as rows.
+    azimuths.insert(0.0);
+    azimuths.insert(180.0);
+    table.symmetry = "PlaneSymmetrical";
+  } else {
+    table.symmetry = "Asymmetrical";
+  }
+  table.azimuths.assign(azimuths.begin(), azimuths.end());
+  table.radials.assign(radials.begin(), radials.end());
+  for (auto& [incidence, points] : by_incidence) {
+    table.incidences.push_back(incidence);
+    std::vector<std::vector<double>> rows;
+    for (const double azimuth : table.azimuths) {
+      std::vector<std::pair<double, double>> row;  // (theta, value)
+      for (const Point& p : points)
+        if (p.theta == 0 || p.azimuth == azimuth) row.emplace_back(p.theta, p.value);
+      std::sort(row.begin(), row.end());
+      std::vector<double> cells(table.radials.size(), 0.0);
+      for (std::size_t k = 0; k < table.radials.size(); ++k) {
+        const double theta = table.radials[k];
+        const auto upper = std::lower_bound(row.begin(), row.end(), std::make_pair(theta, -std::numeric_limits<double>::infinity()));
+        if (upper == row.end()) continue;  // beyond the measured range: 0
+        if (upper->first == theta) {
+          cells[k] = upper->second;  // measured here (the first reading if repeated)
+        } else if (upper != row.begin()) {
+          const auto lower = upper - 1;
+          const double t = (theta - lower->first) / (upper->first - lower->first);
+          cells[k] = lower->second + t * (upper->second - lower->second);
+        }
+      }
+      rows.push_back(std::move(cells));
+    }
+    table.values.push_back(std::move(rows));
+  }
+  for (std::size_t i = 0; i < table.incidences.size(); ++i) table.tis.push_back(zemax_tis(table, i));
+  return table;
+}
+
+double zemax_tis(const ZemaxTable& table, std::size_t incidence) {
+  const auto& rows = table.values.at(incidence);
+  const std::size_t n = table.radials.size();
+  // Polar integral of each row: int f cos(theta) sin(theta) dtheta, trapezoid in radians.
+  std::vector<double> polar(rows.size(), 0.0);
+  for (std::size_t a = 0; a < rows.size(); ++a) {
+    for (std::size_t k = 0; k + 1 < n; ++k) {
+      const double t0 = table.radials[k] * kDegree, t1 = table.radials[k + 1] * kDegree;
+      const double g0 = rows[a][k] * std::cos(t0) * std::sin(t0);
+      const double g1 = rows[a][k + 1] * std::cos(t1) * std::sin(t1);
+      polar[a] += 0.5 * (g0 + g1) * (t1 - t0);
+    }
+  }
+  const auto& az = table.azimuths;
+  if (az.size() == 1) return 2.0 * std::numbers::pi * polar[0];  // one row: isotropic
+  double sum = 0;
+  if (table.symmetry == "PlaneSymmetrical") {
+    // Trapezoid over [first, last] azimuth (0..180), doubled for the mirror half.
+    for (std::size_t a = 0; a + 1 < az.size(); ++a)
+      sum += 0.5 * (polar[a] + polar[a + 1]) * (az[a + 1] - az[a]) * kDegree;
+    return 2.0 * sum;
+  }
+  // Full circle: periodic trapezoid, the last interval wrapping to the first azimuth + 360.
+  for (std::size_t a = 0; a < az.size(); ++a) {
+    const std::size_t b = (a + 1) % az.size();
+    const double width = (a + 1 < az.size() ? az[b] - az[a] : az[b] + 360.0 - az[a]) * kDegree;
+    sum += 0.5 * (polar[a] + polar[b]) * width;
+  }
+  return sum;
+}
+
+std::string write_zemax(const ExportMetadata& metadata, const ZemaxTable& table) {
+  std::ostringstream out;
+  out << "# gonio measured " << table.scatter_type << ", Zemax tabular BSDF (docs/file-formats.md)\n"
+      << "# units: angles in degrees, BSDF in 1/sr; ScatterRadial = polar angle of wo from the "
+         "normal of its side, ScatterAzimuth = azimuth of wo from the forward plane of incidence\n"
+      << "# cells not measured at an incidence are interpolated linearly in theta; 0 beyond its range\n"
+      << "# TIS: trapezoid of BSDF cos(theta) sin(theta) in theta, trapezoid in azimuth (x2 when "
+         "PlaneSymmetrical)\n";
+  metadata_lines(out, metadata);
+  const auto list = [&out](const std::vector<double>& xs) {
+    for (std::size_t k = 0; k < xs.size(); ++k) out << (k ? "\t" : "") << number(xs[k]);
+    out << "\n";
+  };
+  out << "Source\tMeasured\n"
+      << "Symmetry\t" << table.symmetry << "\n"
+      << "SpectralContent\tMonochrome\n"
+      << "ScatterType\t" << table.scatter_type << "\n"
+      << "SampleRotation\t1\n"
+      << number(metadata.sample_rotation_deg) << "\n"
+      << "AngleOfIncidence\t" << table.incidences.size() << "\n";
+  list(table.incidences);
+  out << "ScatterAzimuth\t" << table.azimuths.size() << "\n";
+  list(table.azimuths);
+  out << "ScatterRadial\t" << table.radials.size() << "\n";
+  list(table.radials);
+  out << "\nMonochrome\nDataBegin\n";
+  for (std::size_t i = 0; i < table.incidences.size(); ++i) {
+    out << "TIS\t" << number(table.tis[i]) << "\n";
+    for (const auto& row : table.values[i]) list(row);
+  }
+  out << "DataEnd\n";
+  return out.str();
+}
+
+ZemaxTable parse_zemax(std::string_view text) {
+  ZemaxTable table;
+  ExportMetadata ignored;
+  const auto all = lines_of(text);
+  std::size_t index = 0;
+  // The next non-blank, non-comment line, with its 1-based number; comments go to table.comments.
+  const auto next = [&](const char* wanted) -> std::pair<std::vector<std::string_view>, std::size_t> {
+    while (index < all.size()) {
+      const std::string_view line = trim(all[index++]);
+      if (line.empty()) continue;
+      if (line.front() == '#') {
+        const std::string_view body = line.substr(1);
+        const std::size_t colon = body.find(':');
+        if (colon != std::string_view::npos)
+          table.comments[std::string(trim(body.substr(0, colon)))] = std::string(trim(body.substr(colon + 1)));
+        continue;
+      }
+      return {words(line), index};
+    }
+    throw ParseError(std::string("unexpected end of file: expected ") + wanted);
+  };
+  const auto keyword = [&](const char* name) {
+    auto [w, line] = next(name);
+    if (w.empty() || w[0] != name) fail(line, std::string("expected ") + name);
+    return std::make_pair(w, line);
+  };
+  const auto numbers = [&](std::size_t count, const char* what) {
+    std::vector<double> xs;
+    while (xs.size() < count) {
+      auto [w, line] = next(what);
+      for (std::string_view x : w) xs.push_back(to_double(x, line, what));
+      if (xs.size() > count) fail(line, std::string("more ") + what + " values than the count says");
+    }
+    return xs;
+  };
+  const auto counted = [&](const char* name) {
+    auto [w, line] = keyword(name);
+    if (w.size() != 2) fail(line, std::string(name) + " needs a count");
+    return numbers(to_count(w[1], line, name), name);
+  };
+  {
+    auto [w, line] = keyword("Source");
+    (void)w;
+    (void)line;
+  }
+  {
+    auto [w, line] = keyword("Symmetry");
+    if (w.size() != 2) fail(line, "Symmetry needs a value");
+    table.symmetry = w[1];
+  }
+  keyword("SpectralContent");
+  {
+    auto [w, line] = keyword("ScatterType");
+    if (w.size() != 2 || (w[1] != "BTDF" && w[1] != "BRDF")) fail(line, "ScatterType must be BTDF or BRDF");
+    table.scatter_type = w[1];
+  }
+  counted("SampleRotation");
+  table.incidences = counted("AngleOfIncidence");
+  table.azimuths = counted("ScatterAzimuth");
+  table.radials = counted("ScatterRadial");
+  keyword("Monochrome");
+  keyword("DataBegin");
+  for (std::size_t i = 0; i < table.incidences.size(); ++i) {
+    auto [w, line] = keyword("TIS");
+    if (w.size() != 2) fail(line, "TIS needs one value");
+    table.tis.push_back(to_double(w[1], line, "TIS"));
+    std::vector<std::vector<double>> rows;
+    for (std::size_t a = 0; a < table.azimuths.size(); ++a) {
+      auto [cells, row_line] = next("a data row");
+      if (cells.size() != table.radials.size())
+        fail(row_line, "data row has " + std::to_string(cells.size()) + " values, ScatterRadial says " +
+                           std::to_string(table.radials.size()));
+      std::vector<double> row;
+      for (std::string_view c : cells) row.push_back(to_double(c, row_line, "BSDF"));
+      rows.push_back(std::move(row));
+    }
+    table.values.push_back(std::move(rows));
+  }
+  keyword("DataEnd");
+  return table;
+}
+
+// ---------------------------------------------------------------- pab-opto
+
+std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
+                                                 const std::vector<ExportSample>& samples) {
+  std::map<std::string, std::vector<const ExportSample*>> groups;
+  for (const ExportSample& s : samples)
+    if (!s.masked) groups[s.side + "_" + number(s.theta_i)].push_back(&s);
+  std::map<std::string, std::string> files;
+  for (const auto& [key, members] : groups) {
+    const ExportSample& first = *members.front();
+    std::ostringstream out;
+    out << "#datafile gonio measured " << (first.side == "reflection" ? "BRDF" : "BTDF")
+        << " (pab-opto Mountain text, docs/file-formats.md)\n"
+        << "#sample_name \"" << metadata.sample_name << "\"\n"
+        << "#param intheta " << number(first.theta_i) << "\n"
+        << "#param inphi 0\n"
+        << "#param side " << first.side << "\n"
+        << "#param lit_from " << metadata.lit_from << "\n"
+        << "#param btdf_convention " << metadata.btdf_convention << "\n"
+        << "#param wavelength_nm " << number(metadata.wavelength_nm) << "\n"
+        << "#param detector_solid_angle_sr " << number(metadata.detector_solid_angle_sr) << "\n"
+        << "#param sample_rotation_deg " << number(metadata.sample_rotation_deg) << "\n"
+        << "#param sample_index " << number(metadata.sample_index) << "\n"
+        << "#param run_id " << metadata.run_id << "\n"
+        << "#param software_version " << metadata.software_version << "\n"
+        << "#format: theta\tphi\tBSDF\n";
+    for (const ExportSample* s : members)
+      out << number(std::abs(s->theta_o)) << '\t' << number(polar_azimuth(s->theta_o, s->phi_o)) << '\t'
+          << number(s->bsdf) << "\n";
+    files[key] = out.str();
+  }
+  return files;
+}
+
+PaboptoFile parse_pabopto(std::string_view text) {
+  PaboptoFile file;
+  bool have_theta = false;
+  std::size_t number_of_line = 0;
+  for (std::string_view raw : lines_of(text)) {
+    ++number_of_line;
+    const std::string_view line = trim(raw);
+    if (line.empty()) continue;
+    if (line.front() == '#') {
+      auto w = words(line.substr(1));
+      // Both "#param intheta 30" and the older "#intheta 30" spellings.
+      if (!w.empty() && w[0] == "param") w.erase(w.begin());
+      if (w.size() >= 2 && !w[0].ends_with(':')) {
+        const std::string key(w[0]);
+        const std::string_view value = trim(line.substr(static_cast<std::size_t>(w[1].data() - line.data())));
+        file.params[key] = std::string(value);
+        if (key == "intheta") {
+          file.intheta = to_double(value, number_of_line, "intheta");
+          have_theta = true;
+        } else if (key == "inphi") {
+          file.inphi = to_double(value, number_of_line, "inphi");
+        }
+      }
+      continue;
+    }
+    const auto w = words(line);
+    if (w.size() != 3) fail(number_of_line, "expected 'theta phi value', found " + std::to_string(w.size()) + " fields");
+    file.points.push_back({to_double(w[0], number_of_line, "theta"), to_double(w[1], number_of_line, "phi"),
+                           to_double(w[2], number_of_line, "BSDF")});
+  }
+  if (!have_theta) throw ParseError("no '#param intheta' line: the incidence of the file is unknown");
+  return file;
+}
+
+}  // namespace gonio::daemon

@@ -1,0 +1,228 @@
+// Export files read back by the project's parsers and compared with the samples they came from;
+// Zemax TIS against independent integrals (closed form, Simpson, the albedo integrator).
+#include <gtest/gtest.h>
+
+#include <cmath>
+#include <numbers>
+
+#include "gonio/analysis/albedo.hpp"
+#include "gonio/analysis/microfacet.hpp"
+#include "gonio/daemon/export.hpp"
+
+namespace gd = gonio::daemon;
+namespace ga = gonio::analysis;
+
+namespace {
+
+constexpr double kDegree = std::numbers::pi / 180.0;
+
+gd::ExportMetadata metadata() {
+  gd::ExportMetadata m;
+  m.run_id = "7";
+  m.sample_name = "ground glass #2";
+  m.software_version = "0.1.0";
+  m.lit_from = "air";
+  m.btdf_convention = "transmitted";
+  m.wavelength_nm = 632.8;
+  m.detector_solid_angle_sr = 2.39e-4;
+  m.sample_index = 1.51;
+  m.sample_rotation_deg = 15;
+  m.isotropic = true;
+  return m;
+}
+
+// An in-plane sweep like plans/paper.toml: incidences 0/30/60, theta_o -85..85, values from a
+// made-up smooth lobe with awkward decimals, one masked point and some flags.
+std::vector<gd::ExportSample> paper_like() {
+  std::vector<gd::ExportSample> out;
+  for (const double theta_i : {0.0, 30.0, 60.0}) {
+    for (double theta_o = -85.0; theta_o <= 85.0; theta_o += 5.0) {
+      gd::ExportSample s;
+      s.theta_i = theta_i;
+      s.theta_o = theta_o;
+      s.bsdf = 0.1 + 3.0 * std::exp(-std::pow((theta_o - 0.6 * theta_i) / 17.3, 2));
+      s.sigma = s.bsdf * 0.013;
+      s.cos_corrected = s.bsdf * std::cos(theta_o * kDegree);
+      s.flags = theta_o > 70 ? 4u : 0u;
+      s.masked = theta_i == 60.0 && theta_o == -85.0;
+      out.push_back(s);
+    }
+  }
+  // A refined point at one incidence only: the Zemax grid gets a radial the others interpolate.
+  gd::ExportSample extra = out[20];
+  extra.theta_o = 12.5;
+  extra.bsdf = 1.2345678901234567;
+  out.push_back(extra);
+  return out;
+}
+
+const gd::ExportSample* find(const std::vector<gd::ExportSample>& samples, double theta_i, double theta_o) {
+  for (const auto& s : samples)
+    if (s.theta_i == theta_i && s.theta_o == theta_o && !s.masked) return &s;
+  return nullptr;
+}
+
+std::size_t index_of(const std::vector<double>& xs, double x) {
+  for (std::size_t k = 0; k < xs.size(); ++k)
+    if (xs[k] == x) return k;
+  ADD_FAILURE() << x << " not in the table's grid";
+  return 0;
+}
+
+}  // namespace
+
+TEST(ExportCsv, RoundTripsEverySampleAndTheMetadata) {
+  const auto samples = paper_like();
+  const std::string text = gd::write_csv(metadata(), samples);
+  EXPECT_NE(text.find("1/sr"), std::string::npos);
+  EXPECT_NE(text.find("degrees"), std::string::npos);
+  const gd::CsvFile back = gd::parse_csv(text);
+  EXPECT_EQ(back.metadata, metadata());
+  ASSERT_EQ(back.samples.size(), samples.size());
+  for (std::size_t k = 0; k < samples.size(); ++k) {
+    const auto &a = samples[k], &b = back.samples[k];
+    EXPECT_EQ(a.theta_i, b.theta_i);
+    EXPECT_EQ(a.theta_o, b.theta_o);
+    EXPECT_EQ(a.phi_o, b.phi_o);
+    EXPECT_EQ(a.side, b.side);
+    EXPECT_EQ(a.bsdf, b.bsdf) << "row " << k;
+    EXPECT_EQ(a.sigma, b.sigma);
+    EXPECT_EQ(a.cos_corrected, b.cos_corrected);
+    EXPECT_EQ(a.flags, b.flags);
+    EXPECT_EQ(a.masked, b.masked);
+  }
+}
+
+TEST(ExportCsv, BadRowsNameTheLine) {
+  std::string text = gd::write_csv(metadata(), paper_like());
+  text += "0,1,2,sideways,1,1,1,0,0\n";
+  try {
+    gd::parse_csv(text);
+    FAIL() << "accepted a bad side";
+  } catch (const gd::ParseError& e) {
+    EXPECT_NE(std::string(e.what()).find("side must be"), std::string::npos) << e.what();
+    EXPECT_NE(std::string(e.what()).find("line "), std::string::npos) << e.what();
+  }
+  EXPECT_THROW(gd::parse_csv("theta_i,theta_o\n"), gd::ParseError);
+  EXPECT_THROW(gd::parse_csv(""), gd::ParseError);
+}
+
+TEST(ExportZemax, MeasuredCellsRoundTripAndTisMatchesTheFile) {
+  const auto samples = paper_like();
+  const gd::ZemaxTable table = gd::zemax_table(samples, "transmission");
+  const std::string text = gd::write_zemax(metadata(), table);
+  for (const char* key : {"Source", "Symmetry\tPlaneSymmetrical", "SpectralContent", "ScatterType\tBTDF",
+                          "SampleRotation", "AngleOfIncidence\t3", "ScatterAzimuth\t2", "ScatterRadial",
+                          "DataBegin", "TIS\t", "DataEnd"})
+    EXPECT_NE(text.find(key), std::string::npos) << key;
+  const gd::ZemaxTable back = gd::parse_zemax(text);
+  EXPECT_EQ(back.comments.at("wavelength_nm"), "632.8");
+  EXPECT_EQ(back.comments.at("btdf_convention"), "transmitted");
+  ASSERT_EQ(back.incidences, (std::vector<double>{0, 30, 60}));
+  ASSERT_EQ(back.azimuths, (std::vector<double>{0, 180}));
+  ASSERT_EQ(back.radials.size(), 18u + 1u);  // 0..85 step 5, plus the refined 12.5
+  // Every measured sample sits in its cell unchanged.
+  std::size_t checked = 0;
+  for (const auto& s : samples) {
+    if (s.masked) continue;
+    const std::size_t i = index_of(back.incidences, s.theta_i);
+    const std::size_t a = index_of(back.azimuths, gd::polar_azimuth(s.theta_o, s.phi_o));
+    const std::size_t k = index_of(back.radials, std::abs(s.theta_o));
+    if (s.theta_o == 0) {
+      EXPECT_EQ(back.values[i][0][k], s.bsdf);
+      EXPECT_EQ(back.values[i][1][k], s.bsdf);
+    } else {
+      EXPECT_EQ(back.values[i][a][k], s.bsdf) << s.theta_i << " " << s.theta_o;
+    }
+    ++checked;
+  }
+  EXPECT_EQ(checked, samples.size() - 1);
+  // The interpolated radial 12.5 at incidence 30 lies between its neighbours' values.
+  const std::size_t k = index_of(back.radials, 12.5);
+  const double lo = find(samples, 30, 10)->bsdf, hi = find(samples, 30, 15)->bsdf;
+  EXPECT_NEAR(back.values[1][0][k], 0.5 * (lo + hi), 1e-12);
+  // The masked point (60, -85) is beyond the measured range of its row: 0.
+  EXPECT_EQ(back.values[2][1][index_of(back.radials, 85)], 0.0);
+  // The TIS written equals the TIS of the table read back.
+  for (std::size_t i = 0; i < back.incidences.size(); ++i) EXPECT_EQ(back.tis[i], gd::zemax_tis(back, i));
+}
+
+TEST(ExportZemax, TisOfAConstantBsdfIsPiTimesTheValue) {
+  // int_0^{pi/2} c cos sin dtheta * 2 pi = pi c, closed form; trapezoid at 0.5 deg: error ~1e-5.
+  std::vector<gd::ExportSample> samples;
+  for (double t = -90.0; t <= 90.0; t += 0.5) samples.push_back({0, t, 0, "reflection", 0.25, 0, 0, 0, false});
+  const auto table = gd::zemax_table(samples, "reflection");
+  EXPECT_EQ(table.scatter_type, "BRDF");
+  EXPECT_NEAR(table.tis[0], std::numbers::pi * 0.25, 1e-4);
+}
+
+TEST(ExportZemax, TisAgreesWithSimpsonAndWithTheAlbedoOfGgx) {
+  // GGX, normal incidence from air, sampled densely in the plane: the azimuth-isotropic TIS is
+  // exact in the limit, so it must match the albedo integrator's T within the discretisation.
+  const ga::Microfacet<double> model{ga::Distribution::ggx, 0.394, ga::G1Form::exact};
+  const double eta = 1.51;
+  const ga::Vec3d wi{0, 0, 1};
+  std::vector<gd::ExportSample> samples;
+  const double step = 0.25;
+  const int n = static_cast<int>(std::lround(90.0 / step));
+  for (int k = -n; k <= n; ++k) {
+    const double theta = k * step;
+    const ga::Vec3d wo{std::sin(theta * kDegree), 0, -std::cos(theta * kDegree)};
+    gd::ExportSample s;
+    s.theta_o = theta;
+    s.bsdf = ga::bsdf(model, wi, wo, 1.0, eta);
+    samples.push_back(s);
+  }
+  const auto table = gd::zemax_table(samples, "transmission");
+  // Independent: composite Simpson over [0, 90] deg of f cos sin on the +theta half, times 2 pi.
+  double simpson = 0;
+  for (int k = 0; k <= n; ++k) {
+    const double t = k * step * kDegree;
+    const double w = (k == 0 || k == n) ? 1 : (k % 2 ? 4 : 2);
+    simpson += w * samples[static_cast<std::size_t>(n + k)].bsdf * std::cos(t) * std::sin(t);
+  }
+  simpson *= step * kDegree / 3.0 * 2.0 * std::numbers::pi;
+  const ga::Albedo albedo = ga::albedo(model, wi, 1.0, eta, 1e-8);
+  // Simpson (O(h^4)) is the independent reference for the data's own integral; the albedo
+  // integrator is independent of the sampling altogether.
+  EXPECT_NEAR(simpson, albedo.T, 1e-5 * albedo.T);
+  // The file's trapezoid TIS is O(h^2): 1.8e-4 relative low at 0.25 deg (measured), so 5e-4.
+  EXPECT_NEAR(table.tis[0], simpson, 5e-4 * simpson);
+  EXPECT_NEAR(table.tis[0], albedo.T, 5e-4 * albedo.T);
+  EXPECT_LT(table.tis[0], albedo.T);  // f cos sin is concave over most of the lobe: trapezoid low
+  RecordProperty("tis", std::to_string(table.tis[0]));
+  RecordProperty("albedo_T", std::to_string(albedo.T));
+}
+
+TEST(ExportZemax, TruncatedOrInconsistentFilesAreRefused) {
+  const auto text = gd::write_zemax(metadata(), gd::zemax_table(paper_like(), "transmission"));
+  EXPECT_THROW(gd::parse_zemax(text.substr(0, text.size() / 2)), gd::ParseError);
+  std::string wrong = text;
+  wrong.replace(wrong.find("ScatterAzimuth\t2"), 16, "ScatterAzimuth\t3");
+  EXPECT_THROW(gd::parse_zemax(wrong), gd::ParseError);
+  EXPECT_THROW(gd::zemax_table(paper_like(), "reflection"), std::invalid_argument);
+}
+
+TEST(ExportPabopto, OneFilePerIncidenceRoundTrips) {
+  const auto samples = paper_like();
+  const auto files = gd::write_pabopto(metadata(), samples);
+  ASSERT_EQ(files.size(), 3u);
+  std::size_t points = 0;
+  for (const auto& [name, text] : files) {
+    const gd::PaboptoFile back = gd::parse_pabopto(text);
+    EXPECT_EQ(name, "transmission_" + std::to_string(static_cast<int>(back.intheta)));
+    EXPECT_EQ(back.params.at("wavelength_nm"), "632.8");
+    EXPECT_EQ(back.params.at("detector_solid_angle_sr"), "0.000239");
+    EXPECT_EQ(back.params.at("sample_rotation_deg"), "15");
+    for (const auto& p : back.points) {
+      const double theta_o = (p.phi == 180.0 ? -1 : 1) * p.theta;
+      const auto* s = find(samples, back.intheta, theta_o);
+      ASSERT_NE(s, nullptr) << back.intheta << " " << theta_o;
+      EXPECT_EQ(p.value, s->bsdf);
+      ++points;
+    }
+  }
+  EXPECT_EQ(points, samples.size() - 1);  // all but the masked one
+  EXPECT_THROW(gd::parse_pabopto("#format: theta phi BSDF\n1 2 3\n"), gd::ParseError);
+  EXPECT_THROW(gd::parse_pabopto("#param intheta 0\n1 2\n"), gd::ParseError);
+}

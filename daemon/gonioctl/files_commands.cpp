@@ -111,11 +111,22 @@ int run_export(const ExportOptions& o) {
       for (const auto& s : samples)
         if (s.side == "transmission" && !s.masked) side = "transmission";
     }
+    gd::ZemaxTable table;
     try {
-      text = gd::write_zemax(metadata, gd::zemax_table(samples, side));
+      table = gd::zemax_table(samples, side);
     } catch (const std::invalid_argument& e) {
       throw ClientError(kExitRefused, std::string(e.what()) + " (choose the other --side)");
     }
+    for (std::size_t i = 0; i < table.incidences.size(); ++i) {
+      // In-plane data integrated as isotropic about the normal spread an oblique lobe into a
+      // ring: the TIS is then an overestimate (docs/file-formats.md, "TIS method").
+      if (table.tis[i] > 1.0)
+        std::cerr << "gonioctl export: warning: TIS " << table.tis[i] << " > 1 at incidence "
+                  << table.incidences[i]
+                  << " deg: an in-plane sweep does not determine the TIS of an oblique lobe; "
+                     "measure out of plane or use the value at normal incidence\n";
+    }
+    text = gd::write_zemax(metadata, table);
   }
   if (o.out.empty()) {
     std::cout << text;

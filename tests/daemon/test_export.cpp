@@ -226,3 +226,25 @@ TEST(ExportPabopto, OneFilePerIncidenceRoundTrips) {
   EXPECT_THROW(gd::parse_pabopto("#format: theta phi BSDF\n1 2 3\n"), gd::ParseError);
   EXPECT_THROW(gd::parse_pabopto("#param intheta 0\n1 2\n"), gd::ParseError);
 }
+
+TEST(ExportZemax, PlannerAngleNoiseAndTheHalfPlaneAtNormalIncidence) {
+  // Angles as they come back from the API (through radians), and a normal-incidence sweep of the
+  // forward half only (the planner drops the mirror half): one incidence per group, theta 0 in
+  // both rows, and the TIS of the full sweep.
+  std::vector<gd::ExportSample> full, half;
+  for (int k = -18; k <= 18; ++k) {
+    const double theta = k * 5.0 * (1 + 1e-16 * k);
+    gd::ExportSample s{k % 2 ? 1e-15 : -1e-15, theta, 0, "transmission", 2.0 - 0.02 * std::abs(k), 0, 0, 0, false};
+    full.push_back(s);
+    if (k >= 0) half.push_back(s);
+  }
+  full.push_back({29.999999999999996, 10, 0, "transmission", 1, 0, 0, 0, false});
+  full.push_back({30.000000000000004, 20, 0, "transmission", 1, 0, 0, 0, false});
+  const auto table_full = gd::zemax_table(full, "transmission");
+  const auto table_half = gd::zemax_table(half, "transmission");
+  ASSERT_EQ(table_full.incidences, (std::vector<double>{0, 30}));
+  ASSERT_EQ(table_full.radials.size(), 19u);
+  EXPECT_NEAR(table_half.tis[0], table_full.tis[0], 1e-12);
+  EXPECT_EQ(table_half.values[0][0], table_half.values[0][1]);
+  EXPECT_EQ(gd::write_pabopto(metadata(), full).count("transmission_30"), 1u);
+}

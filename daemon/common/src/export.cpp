@@ -119,6 +119,13 @@ void read_metadata(std::string_view comment, std::size_t line, ExportMetadata& m
 
 constexpr double kDegree = std::numbers::pi / 180.0;
 
+// Planned angles come back through radians (29.999999999999996, -1.3e-14): round to 1e-9 deg
+// so that one incidence is one group and one radial one grid line; -0 becomes 0.
+double tidy(double degrees) {
+  const double r = std::round(degrees * 1e9) / 1e9;
+  return r == 0 ? 0.0 : r;
+}
+
 }  // namespace
 
 double polar_azimuth(double theta_o, double phi_o) {
@@ -205,9 +212,9 @@ ZemaxTable zemax_table(const std::vector<ExportSample>& samples, const std::stri
   std::set<double> azimuths, radials;
   for (const ExportSample& s : samples) {
     if (s.side != side || s.masked) continue;
-    const double theta = std::abs(s.theta_o);
-    const double azimuth = polar_azimuth(s.theta_o, s.phi_o);
-    by_incidence[s.theta_i].push_back({theta, azimuth, s.bsdf});
+    const double theta = std::abs(tidy(s.theta_o));
+    const double azimuth = tidy(polar_azimuth(tidy(s.theta_o), tidy(s.phi_o)));
+    by_incidence[tidy(s.theta_i)].push_back({theta, azimuth, s.bsdf});
     radials.insert(theta);
     if (theta > 0) azimuths.insert(azimuth);  // theta 0 has no azimuth: it belongs to every row
   }
@@ -248,6 +255,17 @@ ZemaxTable zemax_table(const std::vector<ExportSample>& samples, const std::stri
         }
       }
       rows.push_back(std::move(cells));
+    }
+    // At normal incidence the planner measures one half of the plane only (the other is the
+    // same by symmetry): give the empty half the measured one's values.
+    if (incidence == 0 && table.azimuths.size() == 2 && table.symmetry == "PlaneSymmetrical") {
+      const auto empty = [&](std::size_t a) {
+        for (const Point& p : points)
+          if (p.theta > 0 && p.azimuth == table.azimuths[a]) return false;
+        return true;
+      };
+      if (empty(1) && !empty(0)) rows[1] = rows[0];
+      if (empty(0) && !empty(1)) rows[0] = rows[1];
     }
     table.values.push_back(std::move(rows));
   }
@@ -408,7 +426,7 @@ std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
                                                  const std::vector<ExportSample>& samples) {
   std::map<std::string, std::vector<const ExportSample*>> groups;
   for (const ExportSample& s : samples)
-    if (!s.masked) groups[s.side + "_" + number(s.theta_i)].push_back(&s);
+    if (!s.masked) groups[s.side + "_" + number(tidy(s.theta_i))].push_back(&s);
   std::map<std::string, std::string> files;
   for (const auto& [key, members] : groups) {
     const ExportSample& first = *members.front();
@@ -416,7 +434,7 @@ std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
     out << "#datafile gonio measured " << (first.side == "reflection" ? "BRDF" : "BTDF")
         << " (pab-opto Mountain text, docs/file-formats.md)\n"
         << "#sample_name \"" << metadata.sample_name << "\"\n"
-        << "#param intheta " << number(first.theta_i) << "\n"
+        << "#param intheta " << number(tidy(first.theta_i)) << "\n"
         << "#param inphi 0\n"
         << "#param side " << first.side << "\n"
         << "#param lit_from " << metadata.lit_from << "\n"
@@ -429,7 +447,7 @@ std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
         << "#param software_version " << metadata.software_version << "\n"
         << "#format: theta\tphi\tBSDF\n";
     for (const ExportSample* s : members)
-      out << number(std::abs(s->theta_o)) << '\t' << number(polar_azimuth(s->theta_o, s->phi_o)) << '\t'
+      out << number(std::abs(tidy(s->theta_o))) << '\t' << number(tidy(polar_azimuth(tidy(s->theta_o), tidy(s->phi_o)))) << '\t'
           << number(s->bsdf) << "\n";
     files[key] = out.str();
   }

@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <chrono>
 
+#include "gonio/daemon/fit_input.hpp"
 #include "gonio/protocol/version.hpp"
 
 namespace gonio::goniod {
@@ -274,6 +275,41 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   s.Post(R"(/v1/runs/([^/]+)/pause)", command("pause"));
   s.Post(R"(/v1/runs/([^/]+)/resume)", command("resume"));
   s.Post(R"(/v1/runs/([^/]+)/abort)", command("abort"));
+  // Fits of a stored run (daemon/common fit_input.hpp): the body holds the settings that differ
+  // from the paper's protocol on the run's rig; the fit runs here on the stored samples.
+  auto fit_json = [](const daemon::FitRecord& f) {
+    json settings = json::parse(f.settings_json, nullptr, false);
+    json result = json::parse(f.result_json, nullptr, false);
+    if (result.is_discarded() || !result.is_object()) result = json::object();
+    return json{{"id", f.id},
+                {"run_id", f.run_id},
+                {"created_at", f.created_at},
+                {"settings", settings.is_discarded() ? json(nullptr) : settings},
+                {"report", result.value("report", json(nullptr))},
+                {"input", result.value("input", json(nullptr))},
+                {"software_version", result.value("software_version", std::string())}};
+  };
+  s.Post(R"(/v1/runs/([^/]+)/fits)", [this, fit_json](const httplib::Request& req, httplib::Response& res) {
+    const auto id = run_id(req);
+    if (!id || !store_.run(*id)) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]) + " (gonioctl runs lists them)");
+    const json body = req.body.empty() ? json::object() : json::parse(req.body, nullptr, false);
+    if (body.is_discarded()) return send_error(res, gp::ErrorCode::bad_request, "the body is not valid JSON (fit settings, e.g. {\"models\":[\"ggx\"]})");
+    try {
+      const daemon::StoredFit fit = daemon::fit_stored_run(store_, *id, body, gp::kSoftwareVersion);
+      send(res, 201, fit_json(fit.record));
+    } catch (const std::out_of_range& e) {
+      send_error(res, gp::ErrorCode::not_found, e.what());
+    } catch (const std::invalid_argument& e) {
+      send_error(res, gp::ErrorCode::bad_request, e.what());
+    }
+  });
+  s.Get(R"(/v1/runs/([^/]+)/fits)", [this, fit_json](const httplib::Request& req, httplib::Response& res) {
+    const auto id = run_id(req);
+    if (!id || !store_.run(*id)) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]));
+    json list = json::array();
+    for (const auto& f : store_.fits(*id)) list.push_back(fit_json(f));
+    send(res, 200, json{{"run_id", *id}, {"fits", list}});
+  });
   s.Post("/v1/estop", [this](const httplib::Request&, httplib::Response& res) {
     engine_.emergency_stop();
     send(res, 202, json{{"accepted", "estop"}});

@@ -12,6 +12,7 @@
 
 #include "api_client.hpp"
 #include "gonio/daemon/export.hpp"
+#include "gonio/daemon/plot.hpp"
 
 namespace gonio::cli {
 namespace {
@@ -136,6 +137,56 @@ int run_export(const ExportOptions& o) {
   return kExitOk;
 }
 
+struct PlotCommandOptions {
+  std::string url, token_file, run_id, fit, out, side = "transmission";
+  bool residuals = false;
+};
+
+// --fit MODEL:ALPHA[:ETA], e.g. ggx:0.394:1.51; eta defaults to the rig's sample index.
+gd::FitCurve parse_fit(const std::string& text, double index) {
+  gd::FitCurve fit;
+  fit.eta = index;
+  const std::size_t first = text.find(':');
+  if (first == std::string::npos) throw ClientError(kExitUsage, "--fit wants MODEL:ALPHA[:ETA], e.g. ggx:0.394:1.51");
+  fit.model = text.substr(0, first);
+  const std::size_t second = text.find(':', first + 1);
+  try {
+    fit.alpha = std::stod(text.substr(first + 1, second == std::string::npos ? std::string::npos : second - first - 1));
+    if (second != std::string::npos) fit.eta = std::stod(text.substr(second + 1));
+  } catch (const std::exception&) {
+    throw ClientError(kExitUsage, "--fit '" + text + "': ALPHA and ETA must be numbers (e.g. ggx:0.394:1.51)");
+  }
+  return fit;
+}
+
+int run_plot(const PlotCommandOptions& o) {
+  if (!o.out.ends_with(".svg")) {
+    throw ClientError(kExitUsage, "--out " + o.out + ": only .svg is written so far (PNG needs the cairo renderer, "
+                                  "not built yet); convert with e.g. rsvg-convert");
+  }
+  ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
+  const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
+  const json rig = client.get("/v1/rig").json;
+  const json sample = rig.value("sample", json::object());
+  gd::PlotOptions options;
+  options.title = "run " + o.run_id + (sample.contains("name") ? " - " + text_or(sample, "name", "") : "");
+  options.side = o.side;
+  options.lit_from = text_or(sample, "lit_from", "air");
+  options.btdf_convention = text_or(sample, "btdf_convention", "incident");
+  options.sample_index = number_or(sample, "index", 1.5);
+  if (!o.fit.empty()) options.fit = parse_fit(o.fit, options.sample_index);
+  std::string svg;
+  try {
+    const auto samples = samples_from(body);
+    svg = o.residuals ? gd::residual_svg(samples, options) : gd::plot_svg(samples, options);
+  } catch (const std::invalid_argument& e) {
+    throw ClientError(kExitRefused, e.what());
+  }
+  write_file(o.out, svg);
+  std::cout << o.out << "\n";
+  return kExitOk;
+}
+
 }  // namespace
 
 void add_files_commands(CLI::App& app, int& exit_code) {
@@ -149,6 +200,25 @@ void add_files_commands(CLI::App& app, int& exit_code) {
       ->check(CLI::IsMember({"transmission", "reflection"}));
   cmd->add_option("--url", options->url, "goniod's address (else GONIO_URL, the config file, http://127.0.0.1:8750)");
   cmd->add_option("--token-file", options->token_file, "goniod's token file (else GONIO_TOKEN_FILE)");
+  auto plot_options = std::make_shared<PlotCommandOptions>();
+  CLI::App* plot = app.add_subcommand("plot", "draw a run's BSDF against theta_o (SVG), one curve per incidence");
+  plot->add_option("RUN", plot_options->run_id, "run id")->required();
+  plot->add_option("--out", plot_options->out, "output file, .svg")->required();
+  plot->add_option("--fit", plot_options->fit, "model to draw as lines: MODEL:ALPHA[:ETA], e.g. ggx:0.394:1.51");
+  plot->add_flag("--residuals", plot_options->residuals, "plot (measured - model) / sigma instead (needs --fit)");
+  plot->add_option("--side", plot_options->side, "transmission (default) or reflection")
+      ->check(CLI::IsMember({"transmission", "reflection"}));
+  plot->add_option("--url", plot_options->url, "goniod's address (else GONIO_URL, the config file, http://127.0.0.1:8750)");
+  plot->add_option("--token-file", plot_options->token_file, "goniod's token file (else GONIO_TOKEN_FILE)");
+  plot->callback([plot_options, &exit_code] {
+    try {
+      exit_code = run_plot(*plot_options);
+    } catch (const ClientError& e) {
+      std::cerr << "gonioctl plot: " << e.what() << "\n";
+      exit_code = e.exit_code();
+    }
+  });
+
   cmd->callback([options, &exit_code] {
     try {
       exit_code = run_export(*options);

@@ -51,7 +51,11 @@ bool parse_decimal(std::string_view field, double& out) {
   }
   const char* first = field.data();
   const char* last = first + field.size();
-  if (*first == '+') ++first;  // from_chars rejects a leading '+'
+  if (*first == '+') {  // from_chars rejects a leading '+'...
+    ++first;
+    // ...but would take the '-' after it: "+-1" is not a number (found by fuzz_detector_reply).
+    if (first != last && *first == '-') return false;
+  }
   if (first == last) return false;
   const auto [end, error] = std::from_chars(first, last, out, std::chars_format::general);
   return error == std::errc() && end == last && std::isfinite(out);

@@ -32,8 +32,12 @@ std::string RegisterProfile::validate() const {
     return "profile '" + name + "': steps_per_degree must be a positive number, got " +
            std::to_string(steps_per_degree);
   }
-  // 125 registers is the Modbus limit of one function-03 read.
-  if (poll_block_count() > 125) {
+  // 125 registers is the Modbus limit of one function-03 read. The span is computed in int:
+  // STATUS 65535 with POSITION 0 spans 65536 registers, which poll_block_count()'s uint16_t wraps
+  // to 0, so that check alone let decode_poll_block index far past an empty block (found by
+  // fuzz_modbus_status, tests/fuzz_regressions/modbus_status/).
+  const int span = std::max<int>(status + 1, position + 2) - std::min<int>(status, position);
+  if (span > 125) {
     return "profile '" + name + "': STATUS (" + std::to_string(status) + ") and POSITION (" +
            std::to_string(position) +
            ") must lie within 125 registers of each other so that one read fetches both";

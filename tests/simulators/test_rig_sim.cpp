@@ -22,6 +22,7 @@ gp::Rig rig_with_free_ports() {
   gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
   for (auto& axis : rig.axes) axis.endpoint = "127.0.0.1:0";
   rig.detector.endpoint = "127.0.0.1:0";
+  if (rig.monitor) rig.monitor->instrument.endpoint = "127.0.0.1:0";
   return rig;
 }
 

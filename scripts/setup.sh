@@ -12,6 +12,7 @@ packages=(
   umockdev libumockdev-dev socat mbpoll
   python3 python3-pymodbus python3-serial-asyncio python3-numpy python3-scipy
   libsystemd-dev clang libclang-rt-14-dev
+  libcairo2-dev
 )
 
 missing=()

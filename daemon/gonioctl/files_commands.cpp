@@ -160,10 +160,9 @@ gd::FitCurve parse_fit(const std::string& text, double index) {
 }
 
 int run_plot(const PlotCommandOptions& o) {
-  if (!o.out.ends_with(".svg")) {
-    throw ClientError(kExitUsage, "--out " + o.out + ": only .svg is written so far (PNG needs the cairo renderer, "
-                                  "not built yet); convert with e.g. rsvg-convert");
-  }
+  const bool png = o.out.ends_with(".png");
+  if (!png && !o.out.ends_with(".svg"))
+    throw ClientError(kExitUsage, "--out " + o.out + ": name a .svg or .png file");
   ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
   const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
   const json rig = client.get("/v1/rig").json;
@@ -179,6 +178,7 @@ int run_plot(const PlotCommandOptions& o) {
   try {
     const auto samples = samples_from(body);
     svg = o.residuals ? gd::residual_svg(samples, options) : gd::plot_svg(samples, options);
+    if (png) svg = gd::svg_to_png(svg);
   } catch (const std::invalid_argument& e) {
     throw ClientError(kExitRefused, e.what());
   }
@@ -203,7 +203,7 @@ void add_files_commands(CLI::App& app, int& exit_code) {
   auto plot_options = std::make_shared<PlotCommandOptions>();
   CLI::App* plot = app.add_subcommand("plot", "draw a run's BSDF against theta_o (SVG), one curve per incidence");
   plot->add_option("RUN", plot_options->run_id, "run id")->required();
-  plot->add_option("--out", plot_options->out, "output file, .svg")->required();
+  plot->add_option("--out", plot_options->out, "output file, .svg or .png")->required();
   plot->add_option("--fit", plot_options->fit, "model to draw as lines: MODEL:ALPHA[:ETA], e.g. ggx:0.394:1.51");
   plot->add_flag("--residuals", plot_options->residuals, "plot (measured - model) / sigma instead (needs --fit)");
   plot->add_option("--side", plot_options->side, "transmission (default) or reflection")

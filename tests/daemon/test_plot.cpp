@@ -105,3 +105,29 @@ TEST(Plot, ModelFollowsTheBtdfConvention) {
   EXPECT_NEAR(gd::model_bsdf(fit, o, 30, 20), incident / (1.5 * 1.5), 1e-12 * incident);
   EXPECT_GT(incident, 0);
 }
+
+TEST(Plot, PngHasTheSignatureAndTheSize) {
+  gd::PlotOptions o = with_fit();
+  o.width = 640;
+  o.height = 480;
+  const std::string svg = gd::plot_svg(run_of(*o.fit, o), o);
+  std::string png;
+  try {
+    png = gd::svg_to_png(svg);
+  } catch (const std::invalid_argument& e) {
+    GTEST_SKIP() << e.what();
+  }
+  ASSERT_GT(png.size(), 33u);
+  EXPECT_EQ(png.substr(0, 8), std::string("\x89PNG\r\n\x1a\n", 8));
+  EXPECT_EQ(png.substr(12, 4), "IHDR");
+  const auto be32 = [&](std::size_t at) {
+    return (static_cast<unsigned>(static_cast<unsigned char>(png[at])) << 24) |
+           (static_cast<unsigned>(static_cast<unsigned char>(png[at + 1])) << 16) |
+           (static_cast<unsigned>(static_cast<unsigned char>(png[at + 2])) << 8) |
+           static_cast<unsigned>(static_cast<unsigned char>(png[at + 3]));
+  };
+  EXPECT_EQ(be32(16), 640u);
+  EXPECT_EQ(be32(20), 480u);
+  // Something was drawn: a blank 640x480 PNG compresses to well under 2 kB.
+  EXPECT_GT(png.size(), 4000u);
+}

@@ -11,6 +11,10 @@
 
 #include "gonio/analysis/microfacet.hpp"
 
+#ifdef GONIO_HAVE_CAIRO
+#include <cairo.h>
+#endif
+
 namespace gonio::daemon {
 namespace {
 
@@ -94,7 +98,8 @@ void axes(std::ostringstream& out, const Frame& f, const PlotOptions& o, const s
           << "font-size=\"12\">1e" << e << "</text>\n";
     }
   } else {
-    for (double v = std::ceil(f.y_min); v <= f.y_max; v += std::max(1.0, std::round((f.y_max - f.y_min) / 6)))
+    const double step = std::max(1.0, std::round((f.y_max - f.y_min) / 6));
+    for (double v = std::ceil(f.y_min / step) * step; v <= f.y_max; v += step)
       out << "<text x=\"" << fixed(f.left - 6) << "\" y=\"" << fixed(f.y(v) + 4) << "\" text-anchor=\"end\" "
           << "font-size=\"12\">" << label(v) << "</text>\n";
   }
@@ -116,7 +121,7 @@ void critical_marks(std::ostringstream& out, const Frame& f, const PlotOptions& 
         << fixed(f.x(sign * critical)) << ' ' << fixed(f.top) << " L " << fixed(f.x(sign * critical)) << ' '
         << fixed(f.bottom) << "\" stroke=\"gray\" stroke-dasharray=\"6 4\" fill=\"none\"/>\n";
   }
-  out << "<text x=\"" << fixed(f.x(critical) + 4) << "\" y=\"" << fixed(f.top + 14)
+  out << "<text x=\"" << fixed(f.x(critical) + 4) << "\" y=\"" << fixed(f.bottom - 6)
       << "\" font-size=\"11\" fill=\"gray\">critical " << fixed(critical) << " deg</text>\n";
 }
 
@@ -259,5 +264,139 @@ std::string residual_svg(const std::vector<ExportSample>& samples, const PlotOpt
   out << "</svg>\n";
   return out.str();
 }
+
+namespace {
+
+// Value of attribute `name` in one element's text, or "".
+std::string attribute(const std::string& element, const std::string& name) {
+  const std::string key = " " + name + "=\"";
+  const std::size_t at = element.find(key);
+  if (at == std::string::npos) return "";
+  const std::size_t start = at + key.size();
+  return element.substr(start, element.find('"', start) - start);
+}
+
+double number_of(const std::string& element, const std::string& name, double fallback = 0) {
+  const std::string v = attribute(element, name);
+  return v.empty() ? fallback : std::stod(v);
+}
+
+std::string unescape(std::string s) {
+  for (const auto& [from, to] : {std::pair<std::string, std::string>{"&lt;", "<"}, {"&gt;", ">"}, {"&quot;", "\""}, {"&amp;", "&"}}) {
+    for (std::size_t at = s.find(from); at != std::string::npos; at = s.find(from, at + to.size()))
+      s.replace(at, from.size(), to);
+  }
+  return s;
+}
+
+}  // namespace
+
+#ifdef GONIO_HAVE_CAIRO
+namespace {
+
+void set_colour(cairo_t* cr, const std::string& hex) {
+  if (hex.size() != 7 || hex[0] != '#') {
+    cairo_set_source_rgb(cr, hex == "white" ? 1 : (hex == "gray" ? 0.5 : 0), hex == "white" ? 1 : (hex == "gray" ? 0.5 : 0),
+                         hex == "white" ? 1 : (hex == "gray" ? 0.5 : 0));
+    return;
+  }
+  const auto channel = [&](std::size_t at) { return std::stoi(hex.substr(at, 2), nullptr, 16) / 255.0; };
+  cairo_set_source_rgb(cr, channel(1), channel(3), channel(5));
+}
+
+cairo_status_t append(void* closure, const unsigned char* data, unsigned int length) {
+  static_cast<std::string*>(closure)->append(reinterpret_cast<const char*>(data), length);
+  return CAIRO_STATUS_SUCCESS;
+}
+
+}  // namespace
+
+std::string svg_to_png(const std::string& svg) {
+  const std::size_t head = svg.find("<svg ");
+  if (head == std::string::npos) throw std::invalid_argument("not an SVG written by plot_svg");
+  const std::string root = svg.substr(head, svg.find('>', head) - head);
+  const int width = static_cast<int>(number_of(root, "width", 800)), height = static_cast<int>(number_of(root, "height", 560));
+  cairo_surface_t* surface = cairo_image_surface_create(CAIRO_FORMAT_ARGB32, width, height);
+  cairo_t* cr = cairo_create(surface);
+  std::size_t at = svg.find('>', head);
+  while ((at = svg.find('<', at)) != std::string::npos) {
+    const std::size_t end = svg.find('>', at);
+    const std::string element = svg.substr(at, end - at);
+    at = end;
+    const std::string stroke = attribute(element, "stroke"), fill = attribute(element, "fill");
+    if (element.starts_with("<rect")) {
+      const bool full = attribute(element, "width") == "100%";
+      cairo_rectangle(cr, full ? 0 : number_of(element, "x"), full ? 0 : number_of(element, "y"),
+                      full ? width : number_of(element, "width"), full ? height : number_of(element, "height"));
+      if (!fill.empty() && fill != "none") {
+        set_colour(cr, fill);
+        cairo_fill_preserve(cr);
+      }
+      if (!stroke.empty()) {
+        set_colour(cr, stroke);
+        cairo_set_line_width(cr, 1);
+        cairo_stroke_preserve(cr);
+      }
+      cairo_new_path(cr);
+    } else if (element.starts_with("<path")) {
+      std::istringstream d(attribute(element, "d"));
+      std::string command;
+      double x = 0, y = 0;
+      while (d >> command >> x >> y) {
+        if (command == "M") cairo_move_to(cr, x, y);
+        else cairo_line_to(cr, x, y);
+      }
+      const double line_width = number_of(element, "stroke-width", 1);
+      if (line_width > 0 && !stroke.empty()) {
+        set_colour(cr, stroke);
+        cairo_set_line_width(cr, line_width);
+        if (!attribute(element, "stroke-dasharray").empty()) {
+          const double dashes[] = {6, 4};
+          cairo_set_dash(cr, dashes, 2, 0);
+        }
+        cairo_stroke(cr);
+        cairo_set_dash(cr, nullptr, 0, 0);
+      }
+      cairo_new_path(cr);
+    } else if (element.starts_with("<circle")) {
+      cairo_arc(cr, number_of(element, "cx"), number_of(element, "cy"), number_of(element, "r"), 0, 2 * std::numbers::pi);
+      set_colour(cr, fill);
+      cairo_fill(cr);
+    } else if (element.starts_with("<text")) {
+      const std::size_t close = svg.find("</text>", at);
+      const std::string content = unescape(svg.substr(at + 1, close - at - 1));
+      cairo_set_font_size(cr, number_of(element, "font-size", 12));
+      cairo_text_extents_t extents;
+      cairo_text_extents(cr, content.c_str(), &extents);
+      double x = number_of(element, "x");
+      const std::string anchor = attribute(element, "text-anchor");
+      if (anchor == "middle") x -= extents.x_advance / 2;
+      if (anchor == "end") x -= extents.x_advance;
+      set_colour(cr, fill.empty() ? "black" : fill);
+      cairo_save(cr);
+      if (!attribute(element, "transform").empty()) {
+        // The only transform written is the y label's rotate(-90 x y).
+        cairo_translate(cr, number_of(element, "x"), number_of(element, "y"));
+        cairo_rotate(cr, -std::numbers::pi / 2);
+        cairo_translate(cr, -number_of(element, "x"), -number_of(element, "y"));
+      }
+      cairo_move_to(cr, x, number_of(element, "y"));
+      cairo_show_text(cr, content.c_str());
+      cairo_restore(cr);
+    }
+  }
+  std::string png;
+  const cairo_status_t status = cairo_surface_write_to_png_stream(surface, append, &png);
+  cairo_destroy(cr);
+  cairo_surface_destroy(surface);
+  if (status != CAIRO_STATUS_SUCCESS) throw std::runtime_error(std::string("cairo: ") + cairo_status_to_string(status));
+  return png;
+}
+#else
+std::string svg_to_png(const std::string&) {
+  throw std::invalid_argument("PNG output needs cairo, which this build did not find: install libcairo2-dev "
+                              "(scripts/setup.sh) and reconfigure, or write .svg");
+}
+#endif
 
 }  // namespace gonio::daemon

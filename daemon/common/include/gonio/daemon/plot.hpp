@@ -38,6 +38,11 @@ std::string residual_svg(const std::vector<ExportSample>& samples, const PlotOpt
 
 // The model's f_s in 1/sr at an in-plane point (degrees, signed as in docs/geometry.md), in the
 // stored BTDF convention.
+// PNG bytes of an SVG written by plot_svg or residual_svg, drawn with cairo from the same
+// elements (rect, path of M/L, circle, text). Throws std::invalid_argument when the build has
+// no cairo (the message says what to install).
+std::string svg_to_png(const std::string& svg);
+
 double model_bsdf(const FitCurve& fit, const PlotOptions& options, double theta_i, double theta_o);
 
 }  // namespace gonio::daemon

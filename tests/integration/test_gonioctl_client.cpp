@@ -157,6 +157,18 @@ TEST_F(GonioctlClient, RunFollowThenReadBackEveryView) {
   EXPECT_NE(missing.err.find("no run 999999"), std::string::npos) << missing.err;
 }
 
+TEST_F(GonioctlClient, RunFollowTextShowsProgressAndSummary) {
+  const auto r = ctl({"run", kPlans + "quick-normal.toml", "--follow"});
+  ASSERT_EQ(r.exit_code, 0) << r.err;
+  // stderr is not a terminal here: progress comes as lines, the last one at every point done.
+  EXPECT_NE(r.err.find("submitted; following it"), std::string::npos) << r.err;
+  const json run = ctl_json({"show", "1"});
+  const auto points = std::to_string(run.value("points", std::int64_t{0}));
+  EXPECT_NE(r.err.find(points + "/" + points + " points"), std::string::npos) << r.err;
+  EXPECT_NE(r.err.find("last BSDF"), std::string::npos) << r.err;
+  EXPECT_EQ(r.out.rfind("run 1 completed: ", 0), 0u) << r.out;
+}
+
 TEST_F(GonioctlClient, PauseResumeAbortSteerARun) {
   const json submitted = ctl_json({"run", kPlans + "paper.toml"});
   const auto id = submitted.value("id", std::int64_t{0});

@@ -6,3 +6,8 @@ target_link_libraries(goniod_core
   PRIVATE gonio_warnings)
 add_executable(goniod main.cpp)
 target_link_libraries(goniod PRIVATE goniod_core spdlog::spdlog CLI11::CLI11 gonio_warnings)
+# sd_notify readiness, stopping and watchdog pings when libsystemd is found (optional).
+if(TARGET PkgConfig::SYSTEMD)
+  target_link_libraries(goniod PRIVATE PkgConfig::SYSTEMD)
+  target_compile_definitions(goniod PRIVATE GONIO_HAVE_SYSTEMD=1)
+endif()

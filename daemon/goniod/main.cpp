@@ -9,8 +9,12 @@
 #include <sys/stat.h>
 #include <unistd.h>
 
+#include <cstdint>
+#include <chrono>
+#include <condition_variable>
 #include <cstdio>
 #include <fstream>
+#include <mutex>
 #include <nlohmann/json.hpp>
 #include <thread>
 
@@ -20,6 +24,10 @@
 #include "gonio/protocol/rig.hpp"
 #include "gonio/protocol/version.hpp"
 #include "hardware.hpp"
+
+#if GONIO_HAVE_SYSTEMD
+#include <systemd/sd-daemon.h>
+#endif
 
 namespace {
 
@@ -38,6 +46,56 @@ std::string read_token(const std::string& path) {
   if (token.size() < 16) throw std::runtime_error("token in " + path + " is shorter than 16 characters");
   return token;
 }
+
+// systemd readiness and watchdog (Type=notify, WatchdogSec=). Without libsystemd, or when not
+// started by systemd (no NOTIFY_SOCKET), every call does nothing.
+class SystemdNotifier {
+ public:
+  SystemdNotifier() = default;
+  SystemdNotifier(const SystemdNotifier&) = delete;
+  SystemdNotifier& operator=(const SystemdNotifier&) = delete;
+  ~SystemdNotifier() { stop_watchdog(); }
+
+  void ready() {
+#if GONIO_HAVE_SYSTEMD
+    ::sd_notify(0, "READY=1\nSTATUS=serving the API");
+    uint64_t usec = 0;
+    if (::sd_watchdog_enabled(0, &usec) > 0 && usec > 0) {
+      // Ping at half the interval, as sd_watchdog_enabled(3) recommends, so one late ping is harmless.
+      const auto period = std::chrono::microseconds(usec / 2);
+      watchdog_ = std::thread([this, period] {
+        std::unique_lock lock(mutex_);
+        while (!stopping_) {
+          ::sd_notify(0, "WATCHDOG=1");
+          wake_.wait_for(lock, period, [this] { return stopping_; });
+        }
+      });
+    }
+#endif
+  }
+
+  void stopping() {
+#if GONIO_HAVE_SYSTEMD
+    ::sd_notify(0, "STOPPING=1");
+#endif
+    stop_watchdog();
+  }
+
+ private:
+  void stop_watchdog() {
+    {
+      std::lock_guard lock(mutex_);
+      stopping_ = true;
+    }
+    wake_.notify_all();
+    if (watchdog_.joinable()) watchdog_.join();
+  }
+
+  std::mutex mutex_;
+  std::condition_variable wake_;
+  bool stopping_ = false;
+  std::thread watchdog_;
+};
 
 }  // namespace
 
@@ -126,8 +184,11 @@ int main(int argc, char** argv) {
                             .dump()
                             .c_str());
     std::fflush(stdout);
+    SystemdNotifier systemd;
+    systemd.ready();
     spdlog::info("goniod {} serving {} on {}:{}", gonio::protocol::kSoftwareVersion, rig.name, where.host, port);
     api.serve();
+    systemd.stopping();
     engine.shutdown();
     if (signals.joinable()) {
       pthread_kill(signals.native_handle(), SIGTERM);  // wakes sigwait if the API stopped by itself

@@ -8,6 +8,7 @@
 #include <filesystem>
 #include <fstream>
 #include <random>
+#include <regex>
 #include <sstream>
 #include <stdexcept>
 #include <thread>
@@ -33,12 +34,6 @@ range_settle = 0.05
 timeout = 2.0
 ratio = 0.01
 )";
-
-std::string replace_all(std::string text, const std::string& from, const std::string& to) {
-  for (auto at = text.find(from); at != std::string::npos; at = text.find(from, at + to.size()))
-    text.replace(at, from.size(), to);
-  return text;
-}
 
 std::string tail(const std::string& path, std::size_t bytes = 2000) {
   std::ifstream in(path);
@@ -116,8 +111,8 @@ SimulatedRig::SimulatedRig(RigOptions options) : options_(std::move(options)) {
                                ? std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml"
                                : options_.base_rig;
   std::string rig = read_text_file(base);
-  rig = replace_all(rig, "127.0.0.1:15020", "127.0.0.1:0");
-  rig = replace_all(rig, "127.0.0.1:15025", "127.0.0.1:0");
+  // Every device endpoint on a port the kernel picks (gonio-sim writes the real ones out).
+  rig = std::regex_replace(rig, std::regex(R"(endpoint = "127\.0\.0\.1:[0-9]+")"), R"(endpoint = "127.0.0.1:0")");
   if (rig.find("[monitor]") == std::string::npos) rig += kMonitorTable;
   rig += "\n" + options_.extra_rig_toml + "\n";
   write_text_file(source_rig_file(), rig);
@@ -172,7 +167,12 @@ void SimulatedRig::start_goniod() {
                                "127.0.0.1:0", "--token-file", token_file(), "--time-scale",
                                format_number(options_.time_scale)},
       goniod_log());
-  const auto line = goniod_->wait_for_line("{\"ready\"", kReadyTimeoutMs);
+  // The ready line is a JSON object with "ready": true (its keys come sorted, so not first).
+  std::optional<std::string> line;
+  while ((line = goniod_->wait_for_line("{", kReadyTimeoutMs))) {
+    const auto j = nlohmann::json::parse(*line, nullptr, false);
+    if (!j.is_discarded() && j.value("ready", false)) break;
+  }
   if (!line) {
     goniod_->terminate();
     throw std::runtime_error("goniod gave no ready line (exit " + std::to_string(goniod_->exit_code()) +

@@ -1,0 +1,11 @@
+# End-to-end tests: goniod and gonio-sim as real processes (tests/support/rig_harness.hpp).
+file(GLOB GONIO_INTEGRATION_TESTS CONFIGURE_DEPENDS test_*.cpp)
+foreach(src ${GONIO_INTEGRATION_TESTS})
+  get_filename_component(name ${src} NAME_WE)
+  gonio_test(integration_${name} SOURCES ${src}
+    LIBS gonio_test_support gonio_analysis gonio_protocol nlohmann_json::nlohmann_json)
+  add_dependencies(integration_${name} goniod gonio-sim gonioctl)
+  target_compile_definitions(integration_${name} PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    GONIO_SIM_BIN="$<TARGET_FILE:gonio-sim>" GONIOD_BIN="$<TARGET_FILE:goniod>"
+    GONIOCTL_BIN="$<TARGET_FILE:gonioctl>")
+endforeach()

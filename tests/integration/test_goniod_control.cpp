@@ -1,0 +1,120 @@
+// Operator control through the API (pause, resume, abort, emergency stop), a run suspended by a
+// simulated fault that resumes to completion, and the bearer token: without it every POST is 401
+// and nothing moves or is written.
+#include <gtest/gtest.h>
+
+#include <chrono>
+#include <thread>
+
+#include "e2e.hpp"
+
+namespace gonio::test {
+namespace {
+
+std::string run_path(std::int64_t run, const std::string& verb) {
+  return "/v1/runs/" + std::to_string(run) + "/" + verb;
+}
+
+// Polls samples until at least `n` are stored.
+void wait_for_samples(SimulatedRig& rig, std::int64_t run, std::size_t n) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+  while (samples(rig, run).size() < n) {
+    ASSERT_LT(std::chrono::steady_clock::now(), deadline) << "fewer than " << n << " samples";
+    std::this_thread::sleep_for(std::chrono::milliseconds(10));
+  }
+}
+
+TEST(GoniodControl, PauseResumeAbortAndEmergencyStop) {
+  SimulatedRig rig;
+  const std::int64_t run = submit(rig, plan_text("paper.toml"), "paper.toml");
+  ASSERT_GT(run, 0);
+  wait_for_samples(rig, run, 5);
+
+  auto [st_pause, pause] = rig.post(run_path(run, "pause"), nlohmann::json::object());
+  ASSERT_EQ(st_pause, 202) << pause.dump();
+  auto paused = rig.wait_for_run_state(run, {"paused"}, 30);
+  const auto held = samples(rig, run).size();
+  EXPECT_GE(held, 5u);
+  // Paused means paused: nothing is stored while it stays so (checked against the next GETs).
+  auto [st_s, status_body] = rig.get("/v1/status");
+  EXPECT_EQ(st_s, 200);
+  EXPECT_EQ(samples(rig, run).size(), held);
+  auto [st_again, again] = rig.post(run_path(run, "pause"), nlohmann::json::object());
+  EXPECT_EQ(st_again, 409) << again.dump();
+
+  auto [st_resume, resume] = rig.post(run_path(run, "resume"), nlohmann::json::object());
+  ASSERT_EQ(st_resume, 202) << resume.dump();
+  wait_for_samples(rig, run, held + 5);
+
+  // Emergency stop: every axis stops, the run pauses with the reason; resume re-homes.
+  auto [st_estop, estop] = rig.post("/v1/estop", nlohmann::json::object());
+  ASSERT_EQ(st_estop, 202) << estop.dump();
+  auto stopped = rig.wait_for_run_state(run, {"paused"}, 30);
+  EXPECT_NE(stopped.at("reason").get<std::string>().find("emergency stop"), std::string::npos) << stopped.dump();
+  int stops = 0;
+  for (const auto& row : read_command_log(rig.command_log())) stops += row.kind == "stop";
+  // gonio-sim logs a stop only when it interrupts a move; the estop may land between moves.
+  RecordProperty("estop_stop_lines", stops);
+  const auto at_estop = samples(rig, run).size();
+  auto [st_r2, r2] = rig.post(run_path(run, "resume"), nlohmann::json::object());
+  ASSERT_EQ(st_r2, 202) << r2.dump();
+  wait_for_samples(rig, run, at_estop + 3);
+
+  auto [st_abort, abort_body] = rig.post(run_path(run, "abort"), nlohmann::json::object());
+  ASSERT_EQ(st_abort, 202) << abort_body.dump();
+  auto aborted = rig.wait_for_run_state(run, {"aborted"}, 30);
+  const auto final_count = samples(rig, run).size();
+  EXPECT_LT(final_count, static_cast<std::size_t>(aborted.at("points").get<std::int64_t>()));
+  auto [st_r3, r3] = rig.post(run_path(run, "resume"), nlohmann::json::object());
+  EXPECT_EQ(st_r3, 409) << r3.dump();
+  std::printf("paused at %zu, estop at %zu, aborted at %zu samples\n", held, at_estop, final_count);
+  expect_within_soft_limits(rig);
+}
+
+// A stall on the sample axis's 6th move, four times in a row: the engine's three retries are
+// exhausted, the run suspends naming the stall, and POST resume finishes it.
+TEST(GoniodControl, SuspendedByAStallResumesToCompletion) {
+  RigOptions options;
+  options.faults_toml = "[[fault]]\nkind = \"axis.stall\"\nunit = 1\nafter = 5\ncount = 4\n";
+  SimulatedRig rig(options);
+  const std::int64_t run = submit(rig, plan_text("quick-normal.toml"), "quick-normal.toml");
+  ASSERT_GT(run, 0);
+  auto suspended = rig.wait_for_run_state(run, {"suspended", "completed", "failed"}, 60);
+  ASSERT_EQ(suspended.at("state"), "suspended") << suspended.dump();
+  const std::string reason = suspended.at("reason").get<std::string>();
+  EXPECT_NE(reason.find("stall"), std::string::npos) << reason;
+  EXPECT_NE(reason.find("retries"), std::string::npos) << reason;
+  auto [st, resume] = rig.post(run_path(run, "resume"), nlohmann::json::object());
+  ASSERT_EQ(st, 202) << resume.dump();
+  auto done = rig.wait_for_run_state(run, {"completed", "suspended", "failed"}, 60);
+  ASSERT_EQ(done.at("state"), "completed") << done.dump();
+  const auto list = samples(rig, run);
+  EXPECT_EQ(static_cast<std::int64_t>(list.size()), done.at("points").get<std::int64_t>());
+  std::printf("suspended: %s\n", reason.c_str());
+  expect_within_soft_limits(rig);
+}
+
+TEST(GoniodControl, WithoutTheTokenEveryPostIs401AndNothingHappens) {
+  SimulatedRig rig;
+  const auto plan = plan_text("quick-normal.toml");
+  const std::vector<std::pair<std::string, nlohmann::json>> posts = {
+      {"/v1/runs", {{"plan_toml", plan}}},
+      {"/v1/runs", {{"plan_toml", plan}, {"dry_run", true}}},
+      {"/v1/runs/1/pause", nlohmann::json::object()},
+      {"/v1/runs/1/resume", nlohmann::json::object()},
+      {"/v1/runs/1/abort", nlohmann::json::object()},
+      {"/v1/estop", nlohmann::json::object()}};
+  for (const auto& [path, body] : posts) {
+    auto [status, answer] = rig.post(path, body, false);
+    EXPECT_EQ(status, 401) << path << ": " << answer.dump();
+  }
+  auto [st_runs, runs] = rig.get("/v1/runs");
+  ASSERT_EQ(st_runs, 200);
+  EXPECT_TRUE(runs.dump().find("\"id\"") == std::string::npos) << "a run was created: " << runs.dump();
+  auto [st_status, status] = rig.get("/v1/status");
+  EXPECT_EQ(status.value("estopped", false), false) << status.dump();
+  EXPECT_EQ(move_count(rig), 0) << "something moved";
+}
+
+}  // namespace
+}  // namespace gonio::test

@@ -356,8 +356,12 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   // Darks: at least 5 readings, so their spread estimates the read noise.
   const int dark_repeats = std::max(plan.repeats, 5);
   int range = 0;
+  // Darks on the most sensitive range: a coarse range quantises the dark current to zero. The
+  // dark is kept in amperes and scaled by each reading's range gain.
+  if (auto st = hardware_.detector().set_range(0); !st) return st;
   auto dark = read_detector(hardware_.detector(), dark_repeats, true, rig_.detector, range);
   if (!dark) return dark.error();
+  if (auto st = hardware_.detector().set_auto_range(true); !st) return st;
   daemon::ReferenceRecord dr;
   dr.run_id = run_id;
   dr.kind = "dark";
@@ -367,27 +371,29 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   dr.range = range;
   dr.gain = dark->gain;
   refs_.dark_id = store_.add_reference(dr);
-  refs_.dark = dark->signal;
-  refs_.dark_spread = dark->spread;
+  refs_.dark = dark->signal / dark->gain;
+  refs_.dark_spread = dark->spread / dark->gain;
   refs_.dark_repeats = static_cast<int>(dark->repeats);
 
   gd::Detector& monitor = *hardware_.monitor();
   int mrange = 0;
+  if (auto st = monitor.set_range(0); !st) return st;
   auto mdark = read_detector(monitor, dark_repeats, true, rig_.monitor->instrument, mrange);
   if (!mdark) return mdark.error();
+  if (auto st = monitor.set_auto_range(true); !st) return st;
   auto mon = read_detector(monitor, plan.repeats, false, rig_.monitor->instrument, mrange);
   if (!mon) return mon.error();
   const double ratio = rig_.monitor->ratio;
   ga::Reading ref;
   ref.signal = mon->signal / ratio;
-  ref.dark = mdark->signal / ratio;
+  ref.dark = mdark->signal / mdark->gain * mon->gain / ratio;  // the dark current on the reading's range
   ref.gain = mon->gain;
   ref.full_scale = mon->full_scale / ratio;
   ref.overload = mon->overload;
   ref.repeats = mon->repeats;
   ref.spread = mon->spread / ratio;
   ref.dark_repeats = mdark->repeats;
-  ref.dark_spread = mdark->spread / ratio;
+  ref.dark_spread = mdark->spread / mdark->gain * mon->gain / ratio;
   daemon::ReferenceRecord rr;
   rr.run_id = run_id;
   rr.kind = "reference";
@@ -579,9 +585,9 @@ void Engine::run_one(std::int64_t run_id) {
           set_status([](EngineStatus& x) { x.state = "running"; });
         }
       }
-      reading.dark = refs_.dark;
+      reading.dark = refs_.dark * reading.gain;
       reading.dark_repeats = static_cast<unsigned>(refs_.dark_repeats);
-      reading.dark_spread = refs_.dark_spread;
+      reading.dark_spread = refs_.dark_spread * reading.gain;
       ga::ReductionInput in;
       in.scatter = reading;
       in.reference = refs_.reference;

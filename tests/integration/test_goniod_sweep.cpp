@@ -120,10 +120,23 @@ void compare_normal_incidence(const SweepResult& r, bool inside_lobe) {
 
 TEST_F(GoniodSweep, NormalIncidenceMatchesTheApertureAveragedModel) { compare_normal_incidence(*result_, true); }
 
-// Known failure (open): beyond the cutoff the stored BSDF is 1.5e-5..9e-5 1/sr (a few pA of net
-// signal, growing like 1/cos theta_o) where the model and gonio-sim's optics give 0.
-TEST_F(GoniodSweep, DISABLED_BeyondTheTransmissionCutoffNothingIsMeasured) {
-  compare_normal_incidence(*result_, false);
+// Beyond the cutoff the model is 0: every stored point there is flagged below the noise floor or
+// consistent with zero. (This caught darks taken on a coarse range, which left the dark current in.)
+TEST_F(GoniodSweep, BeyondTheTransmissionCutoffNothingIsMeasured) {
+  const SweepResult& r = *result_;
+  ASSERT_TRUE(r.completed) << r.failure;
+  const double cutoff = std::acos(1.0 / r.options.eta);
+  int beyond = 0;
+  for (const auto& s : r.samples) {
+    if (s.at("theta_i").get<double>() != 0.0) continue;
+    if (ga::deg_to_rad(std::abs(s.at("theta_o").get<double>())) <= cutoff + 0.02) continue;
+    ++beyond;
+    const auto flags = std::set<std::string>(s.at("flag_names").begin(), s.at("flag_names").end());
+    if (flags.count("below_floor")) continue;
+    EXPECT_LT(std::abs(s.at("bsdf").get<double>()), 5.0 * s.at("bsdf_sigma").get<double>())
+        << "theta_o " << s.at("theta_o") << " reads " << s.at("bsdf") << " past the cutoff";
+  }
+  EXPECT_GE(beyond, 5);
 }
 
 // Known failure (open): the planner's estimate leaves out homing, reference/dark re-reads,

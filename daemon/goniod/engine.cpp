@@ -5,6 +5,7 @@
 #include <algorithm>
 #include <cmath>
 
+#include "gonio/daemon/rig_model.hpp"
 #include "gonio/protocol/version.hpp"
 
 namespace gonio::goniod {
@@ -24,16 +25,6 @@ gd::DeviceError error_of(gd::ErrorKind kind, const std::string& message, bool re
   return e;
 }
 
-double angle_for(const ga::AxisAngles& a, gp::AxisRole role) {
-  switch (role) {
-    case gp::AxisRole::sample_rotation: return a.sample;
-    case gp::AxisRole::detector_arm: return a.detector;
-    case gp::AxisRole::detector_elevation: return a.detector_elevation;
-    case gp::AxisRole::sample_azimuth: return a.sample_azimuth;
-  }
-  return 0;
-}
-
 ga::AxisAngles axes_from_json(const std::string& text) {
   const json j = json::parse(text);
   ga::AxisAngles a;
@@ -42,19 +33,6 @@ ga::AxisAngles axes_from_json(const std::string& text) {
   a.detector_elevation = ga::deg_to_rad(j.value("detector_elevation", 0.0));
   a.sample_azimuth = ga::deg_to_rad(j.value("sample_azimuth", 0.0));
   return a;
-}
-
-ga::RigOptics optics_of(const gp::Rig& rig) {
-  ga::RigOptics o;
-  o.sample_index = rig.sample.index;
-  o.hemisphere_index = rig.sample.hemisphere_index;
-  o.detector_mode = rig.sample.detector_mode == gp::DetectorMode::power ? ga::DetectorMode::power
-                                                                        : ga::DetectorMode::radiance;
-  o.btdf_convention = rig.sample.btdf_convention == gp::BtdfConvention::incident
-                          ? ga::BtdfConvention::incident
-                          : ga::BtdfConvention::transmitted;
-  o.solid_angle = ga::detector_solid_angle(rig.aperture.detector_radius, rig.aperture.detector_distance);
-  return o;
 }
 
 }  // namespace
@@ -427,7 +405,7 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
 gd::Status Engine::move_axes(const ga::AxisAngles& target, double& position_error,
                              std::string& readback_json) {
   for (size_t k = 0; k < hardware_.axis_count(); ++k) {
-    const double angle = angle_for(target, hardware_.axis_config(k).role);
+    const double angle = daemon::axis_angle(target, hardware_.axis_config(k).role);
     if (auto st = hardware_.axis(k).move_to(angle); !st) return st;
   }
   const double deadline = rig_now() + options_.move_timeout;
@@ -453,7 +431,7 @@ gd::Status Engine::move_axes(const ga::AxisAngles& target, double& position_erro
         return error_of(gd::ErrorKind::device_fault, "axis " + hardware_.describe_axis(k) + " " + what, true);
       }
       if (state->moving || !state->in_position) done = false;
-      const double want = angle_for(target, config.role);
+      const double want = daemon::axis_angle(target, config.role);
       position_error = std::max(position_error, std::abs(state->position - want));
       readback[config.name] = ga::rad_to_deg(state->position);
     }
@@ -597,7 +575,7 @@ void Engine::run_one(std::int64_t run_id) {
                                     ga::parse_lobe(p.side).value_or(ga::Lobe::transmission),
                                     ga::deg_to_rad(p.phi_o), 0.0};
       in.geometry = ga::scatter_case(ga::directions_from_point(mp));
-      in.optics = optics_of(rig_);
+      in.optics = daemon::rig_optics(rig_);
       in.noise.read_noise = refs_.dark_spread;
       in.noise.integration_time = plan.integration;
       in.noise.relative = 0.0;

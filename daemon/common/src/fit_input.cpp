@@ -1,5 +1,7 @@
 #include "gonio/daemon/fit_input.hpp"
 
+#include "gonio/daemon/rig_model.hpp"
+
 #include <cmath>
 #include <set>
 #include <stdexcept>
@@ -13,19 +15,6 @@ namespace {
 namespace ga = gonio::analysis;
 namespace gp = gonio::protocol;
 using nlohmann::json;
-
-ga::RigOptics optics_of(const gp::Rig& rig) {
-  ga::RigOptics o;
-  o.sample_index = rig.sample.index;
-  o.hemisphere_index = rig.sample.hemisphere_index;
-  o.detector_mode = rig.sample.detector_mode == gp::DetectorMode::power ? ga::DetectorMode::power
-                                                                        : ga::DetectorMode::radiance;
-  o.btdf_convention = rig.sample.btdf_convention == gp::BtdfConvention::incident
-                          ? ga::BtdfConvention::incident
-                          : ga::BtdfConvention::transmitted;
-  o.solid_angle = ga::detector_solid_angle(rig.aperture.detector_radius, rig.aperture.detector_distance);
-  return o;
-}
 
 [[noreturn]] void refuse(const std::string& field, const std::string& what) {
   throw std::invalid_argument("fit settings: '" + field + "' " + what);
@@ -138,7 +127,7 @@ FitInput fit_input(const std::vector<SampleRecord>& samples, const std::vector<P
                    const gp::Rig& rig, const FitInputOptions& options) {
   if (!(options.relative_sigma_floor >= 0.0) || !std::isfinite(options.relative_sigma_floor))
     throw std::invalid_argument("relative_sigma_floor must be finite and >= 0 (e.g. 0.01)");
-  const ga::RigOptics optics = optics_of(rig);
+  const ga::RigOptics optics = rig_optics(rig);
   // eta from the rig: the ambient (air, 1.0 as the reduction assumes) and the sample's index.
   const double n_air = optics.ambient_index, n_glass = rig.sample.index;
   FitInput out;

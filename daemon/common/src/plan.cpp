@@ -1,5 +1,7 @@
 #include "gonio/daemon/plan.hpp"
 
+#include "gonio/daemon/rig_model.hpp"
+
 #include <algorithm>
 #include <cmath>
 #include <fstream>
@@ -125,16 +127,6 @@ ga::RigLimits limits_of(const gp::Rig& rig) {
   set(gp::AxisRole::detector_elevation, limits.detector_elevation);
   set(gp::AxisRole::sample_azimuth, limits.sample_azimuth);
   return limits;
-}
-
-double angle_of(const ga::AxisAngles& a, gp::AxisRole role) {
-  switch (role) {
-    case gp::AxisRole::sample_rotation: return a.sample;
-    case gp::AxisRole::detector_arm: return a.detector;
-    case gp::AxisRole::detector_elevation: return a.detector_elevation;
-    case gp::AxisRole::sample_azimuth: return a.sample_azimuth;
-  }
-  return 0;
 }
 
 std::string describe(const ga::MeasurementPoint& p) {
@@ -296,7 +288,7 @@ double trapezoid_time(double distance, double speed, double acceleration) {
 double move_time(const gp::Rig& rig, const ga::AxisAngles& from, const ga::AxisAngles& to) {
   double slowest = 0;
   for (const gp::AxisConfig& axis : rig.axes) {
-    const double a = angle_of(from, axis.role), b = angle_of(to, axis.role);
+    const double a = axis_angle(from, axis.role), b = axis_angle(to, axis.role);
     if (a == b) continue;
     const double side = axis.backlash_side == gp::BacklashSide::below ? 1.0 : -1.0;
     double t;
@@ -440,7 +432,7 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig) {
               const auto* a = rig.axis_named(z.axes[0]);
               const auto* b = rig.axis_named(z.axes[1]);
               if (a && b &&
-                  std::abs(angle_of(sp.axes, a->role) - angle_of(sp.axes, b->role) - z.offset) < z.min_separation) {
+                  std::abs(axis_angle(sp.axes, a->role) - axis_angle(sp.axes, b->role) - z.offset) < z.min_separation) {
                 sp.masked = true;
                 sp.mask_reason = z.name;
               }

@@ -1,5 +1,5 @@
 # Modbus axis driver tests. The in-test libmodbus server is a small library of its own.
-add_library(gonio_modbus_test_server STATIC test_server.cpp child_process.cpp)
+add_library(gonio_modbus_test_server STATIC test_server.cpp)
 target_include_directories(gonio_modbus_test_server PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(gonio_modbus_test_server PUBLIC PkgConfig::MODBUS Threads::Threads
   PRIVATE gonio_warnings)
@@ -8,7 +8,7 @@ file(GLOB GONIO_MODBUS_TESTS CONFIGURE_DEPENDS test_modbus_*.cpp)
 
 foreach(src ${GONIO_MODBUS_TESTS})
   get_filename_component(name ${src} NAME_WE)
-  set(libs gonio_drivers gonio_modbus_test_server)
+  set(libs gonio_drivers gonio_modbus_test_server gonio_test_support)
   if(name STREQUAL "test_modbus_sim")
     # Only once gonio-sim's Modbus server is implemented, not just declared.
     if(NOT TARGET gonio_sim OR NOT EXISTS ${PROJECT_SOURCE_DIR}/simulators/src/modbus_server.cpp)

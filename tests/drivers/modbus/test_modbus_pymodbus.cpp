@@ -8,7 +8,7 @@
 #include <numbers>
 #include <sstream>
 
-#include "child_process.hpp"
+#include "child_process.hpp"  // tests/support
 #include "gonio/drivers/modbus_axis.hpp"
 
 using namespace gonio::drivers;
@@ -66,7 +66,7 @@ class ModbusPymodbus : public ::testing::Test {
   }
   void TearDown() override {
     link_.reset();
-    if (child_) child_->stop();
+    if (child_) child_->terminate();
   }
   std::unique_ptr<gonio::test::ChildProcess> child_;
   int port_ = 0;
@@ -168,8 +168,10 @@ TEST_F(ModbusPymodbus, RegisterMapMbpollExamplesWork) {
   std::vector<std::string> outputs;
   for (auto& argv : commands) {
     gonio::test::ChildProcess mbpoll(argv);
-    outputs.push_back(mbpoll.read_all(10000));
-    const int status = mbpoll.wait();
+    std::string text;
+    for (const std::string& line : mbpoll.read_lines(10000)) text += line + "\n";
+    outputs.push_back(text);
+    const int status = mbpoll.wait(10000);
     EXPECT_TRUE(WIFEXITED(status) && WEXITSTATUS(status) == 0) << argv[3] << "\n" << outputs.back();
   }
   EXPECT_NE(outputs[0].find("[1]: \t512"), std::string::npos) << outputs[0];  // rebooted bit

@@ -1,6 +1,7 @@
 // Serial line transport on libserialport. Every sp_* error is translated once, here, keeping
 // sp_last_error_code/sp_last_error_message (the OS error behind SP_ERR_FAIL).
 #include "gonio/drivers/serial_transport.hpp"
+#include "line_framing.hpp"
 
 #include <libserialport.h>
 
@@ -164,12 +165,7 @@ Result<std::string> SerialTransport::read_line(double timeout_seconds) {
                         std::chrono::duration_cast<std::chrono::steady_clock::duration>(
                             std::chrono::duration<double>(timeout_seconds));
   while (true) {
-    if (const auto end = buffer_.find(options_.terminator); end != std::string::npos) {
-      std::string line = buffer_.substr(0, end);
-      buffer_.erase(0, end + 1);
-      if (!line.empty() && line.back() == '\r') line.pop_back();
-      return line;
-    }
+    if (auto line = detail::take_line(buffer_, options_.terminator)) return *line;
     // Reads on a dead line return 0 like a timeout; sp_input_waiting reports the error.
     if (const int waiting = sp_input_waiting(port_); waiting < 0) {
       DeviceError error = sp_error(static_cast<sp_return>(waiting), ErrorKind::disconnected, true,
@@ -200,15 +196,8 @@ Result<std::string> SerialTransport::read_line(double timeout_seconds) {
       close();
       return error;
     }
-    buffer_.append(chunk, static_cast<std::size_t>(n));
-    if (buffer_.size() > 65536) {
-      buffer_.clear();
-      DeviceError error;
-      error.kind = ErrorKind::protocol;
-      error.retryable = true;
-      error.message = describe() + ": 64 KiB without a line terminator";
-      return error;
-    }
+    if (auto error = detail::append_received(buffer_, chunk, static_cast<std::size_t>(n), describe()))
+      return *error;
   }
 }
 

@@ -1,5 +1,6 @@
 // Raw TCP line transport. errno is translated once, here, where each call is made.
 #include "gonio/drivers/tcp_transport.hpp"
+#include "line_framing.hpp"
 
 #include <arpa/inet.h>
 #include <fcntl.h>
@@ -155,12 +156,7 @@ Result<std::string> TcpTransport::read_line(double timeout_seconds) {
                         std::chrono::duration_cast<std::chrono::steady_clock::duration>(
                             std::chrono::duration<double>(timeout_seconds));
   while (true) {
-    if (const auto end = buffer_.find(options_.terminator); end != std::string::npos) {
-      std::string line = buffer_.substr(0, end);
-      buffer_.erase(0, end + 1);
-      if (!line.empty() && line.back() == '\r') line.pop_back();
-      return line;
-    }
+    if (auto line = detail::take_line(buffer_, options_.terminator)) return *line;
     pollfd p{fd_, POLLIN, 0};
     const int rc = ::poll(&p, 1, remaining_ms(deadline));
     if (rc < 0 && errno == EINTR) continue;
@@ -178,15 +174,8 @@ Result<std::string> TcpTransport::read_line(double timeout_seconds) {
     if (n < 0 && (errno == EINTR || errno == EAGAIN)) continue;
     if (n < 0) return lost("receive failed", errno);
     if (n == 0) return lost("the device server closed the connection", ECONNRESET);
-    buffer_.append(chunk, static_cast<std::size_t>(n));
-    if (buffer_.size() > 65536) {
-      buffer_.clear();
-      DeviceError error;
-      error.kind = ErrorKind::protocol;
-      error.retryable = true;
-      error.message = describe() + ": 64 KiB without a line terminator";
-      return error;
-    }
+    if (auto error = detail::append_received(buffer_, chunk, static_cast<std::size_t>(n), describe()))
+      return *error;
   }
 }
 

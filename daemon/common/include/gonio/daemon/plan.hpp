@@ -88,6 +88,9 @@ double trapezoid_time(double distance, double speed, double acceleration);
 double move_time(const protocol::Rig& rig, const analysis::AxisAngles& from,
                  const analysis::AxisAngles& to);
 
+// The planner's order (src/order.cpp), starting from the homed pose (all axes at 0).
+std::vector<SweepPoint> order_for_motion(std::vector<SweepPoint> points, const protocol::Rig& rig);
+
 // The same points in the naive nested-loop order (incidence, azimuth, theta_o ascending) for
 // comparison in the benchmarks.
 std::vector<SweepPoint> nested_loop_order(std::vector<SweepPoint> points);

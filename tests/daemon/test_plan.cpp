@@ -179,3 +179,19 @@ TEST(Plan, PlannerIsNoSlowerThanTheNestedLoop) {
   EXPECT_LE(expanded.estimate.motion, naive.motion * (1 + 1e-12));
   EXPECT_EQ(expanded.estimate.integration, naive.integration);  // same points, same work
 }
+
+TEST(Plan, FitTableAsksForAFitOnCompletion) {
+  const gp::Rig rig = example_rig();
+  EXPECT_FALSE(gd::parse_plan(kMinimal, "t.toml", rig).fit.requested);
+  const std::string with_fit =
+      std::string(kMinimal) + "[fit]\nmodels = [\"ggx\", \"phong\"]\nincidence = [0.0, 30.0]\npoint_model = true\n";
+  const gd::Plan plan = gd::parse_plan(with_fit, "t.toml", rig);
+  EXPECT_TRUE(plan.fit.requested);
+  EXPECT_EQ(plan.fit.models, (std::vector<std::string>{"ggx", "phong"}));
+  EXPECT_EQ(plan.fit.incidences_deg, (std::vector<double>{0.0, 30.0}));
+  EXPECT_TRUE(plan.fit.point_model);
+  EXPECT_TRUE(gd::parse_plan(std::string(kMinimal) + "[fit]\n", "t.toml", rig).fit.requested);
+  EXPECT_NE(refusal(std::string(kMinimal) + "[fit]\nmodels = [\"cook\"]\n", rig).find("unknown model"),
+            std::string::npos);
+  EXPECT_NE(refusal(std::string(kMinimal) + "[fit]\nsolver = 1\n", rig).find("solver"), std::string::npos);
+}

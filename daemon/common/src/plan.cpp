@@ -148,7 +148,7 @@ Plan parse_plan(std::string_view text_in, const std::string& file, const gp::Rig
     throw PlanError(where(file, e.source()) + ": " + std::string(e.description()) +
                     " (the plan is not valid TOML)");
   }
-  check_keys(file, root, "top level", {"plan", "sweep", "acquisition"});
+  check_keys(file, root, "top level", {"plan", "sweep", "acquisition", "fit"});
   Plan plan;
   plan.source_name = file;
   plan.lit_from = rig.sample.lit_from == gp::LitFrom::air ? ga::Medium::air : ga::Medium::glass;
@@ -265,6 +265,37 @@ Plan parse_plan(std::string_view text_in, const std::string& file, const gp::Rig
   if (blocked != "mask" && blocked != "refuse")
     fail(file, *acq.get("blocked"), "blocked must be \"mask\" or \"refuse\"");
   plan.refuse_blocked = blocked == "refuse";
+
+  if (const toml::node* fit_node = root.get("fit")) {
+    const toml::table* fit = fit_node->as_table();
+    if (!fit) fail(file, *fit_node, "[fit] must be a table");
+    check_keys(file, *fit, "fit", {"models", "incidence", "point_model"});
+    plan.fit.requested = true;
+    if (const toml::node* models = fit->get("models")) {
+      if (!models->is_array() || models->as_array()->empty())
+        fail(file, *models, "'models' must list \"ggx\", \"beckmann\" and/or \"phong\"");
+      for (const toml::node& v : *models->as_array()) {
+        const auto m = v.value_exact<std::string>();
+        if (!m || (*m != "ggx" && *m != "beckmann" && *m != "phong"))
+          fail(file, v, "unknown model (write \"ggx\", \"beckmann\" or \"phong\")");
+        plan.fit.models.push_back(*m);
+      }
+    }
+    if (const toml::node* inc_node = fit->get("incidence")) {
+      if (!inc_node->is_array()) fail(file, *inc_node, "'incidence' must be an array of degrees, e.g. [0]");
+      for (const toml::node& v : *inc_node->as_array()) {
+        const auto d = v.value<double>();
+        if (!d || !std::isfinite(*d) || std::abs(*d) >= 90.0)
+          fail(file, v, "every fit incidence must be a number of degrees in (-90, 90)");
+        plan.fit.incidences_deg.push_back(*d);
+      }
+    }
+    if (const toml::node* pm = fit->get("point_model")) {
+      const auto b = pm->value_exact<bool>();
+      if (!b) fail(file, *pm, "point_model must be true or false");
+      plan.fit.point_model = *b;
+    }
+  }
   return plan;
 }
 

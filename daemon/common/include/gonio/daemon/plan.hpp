@@ -29,6 +29,15 @@ struct Refinement {
   double step = 0;
 };
 
+// The optional [fit] table: goniod fits the run when it completes (empty lists: the paper's
+// defaults, every model at normal incidence).
+struct FitOnCompletion {
+  bool requested = false;
+  std::vector<std::string> models;   // "ggx" | "beckmann" | "phong"
+  std::vector<double> incidences_deg;
+  bool point_model = false;
+};
+
 struct Plan {
   std::string name, description;
   std::vector<double> incidences;  // radians, signed theta_i
@@ -45,6 +54,7 @@ struct Plan {
   double drift_limit = 0.02;
   int retries = 3;
   bool refuse_blocked = false;  // blocked = "refuse" instead of "mask"
+  FitOnCompletion fit;
   std::string source_name;
 };
 

@@ -20,8 +20,10 @@ add_library(gonio_warnings INTERFACE)
 target_compile_options(gonio_warnings INTERFACE -Wall -Wextra -Wpedantic -Wshadow -Wconversion
   -Wno-sign-conversion $<$<BOOL:${GONIO_WERROR}>:-Werror>)
 
+# Sanitizer builds (scripts/test.sh --stage asan / tsan). Every UBSan finding aborts, so a finding
+# fails its test instead of scrolling past in the log.
 if(GONIO_SANITIZE)
-  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=undefined)
+  add_compile_options(-fsanitize=address,undefined -fno-omit-frame-pointer -fno-sanitize-recover=all)
   add_link_options(-fsanitize=address,undefined)
 endif()
 if(GONIO_TSAN)
@@ -56,6 +58,7 @@ add_subdirectory(drivers)
 add_subdirectory(simulators)
 add_subdirectory(daemon)
 add_subdirectory(tests)
+include(cmake/sanitizers.cmake)
 if(GONIO_FUZZ)
   add_subdirectory(fuzz)
 endif()

@@ -23,6 +23,7 @@ std::optional<std::string> DesignOptions::validate() const {
   if (!(noise.relative > 0.0 || noise.floor > 0.0))
     return "noise: relative and floor are both 0; noiseless data have no finite sigma";
   if (!(drop_below_floor >= 0.0)) return "drop_below_floor must be >= 0";
+  if (auto why = gonio::analysis::validate(aperture)) return "aperture: " + *why;
   return std::nullopt;
 }
 
@@ -34,6 +35,34 @@ double dlogf_dlogalpha(const Microfacet<double>& model, const PlannedPoint& p) {
   if (!(f.a > 0.0) || !std::isfinite(f.a)) return 0.0;  // no signal: no information
   const double d = f.v[0] / f.a;
   return std::isfinite(d) ? d : 0.0;
+}
+
+namespace {
+
+bool is_point(const ApertureOptions& a) {
+  return a.detector_half_angle == 0.0 && a.source_half_angle == 0.0;
+}
+
+}  // namespace
+
+double dlogf_dlogalpha(const Microfacet<double>& model, const PlannedPoint& p,
+                       const ApertureOptions& aperture) {
+  if (is_point(aperture)) return dlogf_dlogalpha(model, p);
+  using J = ceres::Jet<double, 1>;
+  // The rule's nodes and weights stay fixed in alpha (aperture.hpp), so the Jet runs through
+  // the weighted sum exactly as in the averaged fit's residual.
+  const ApertureRule rule = make_aperture_rule(model, p.wi, p.wo, p.eta_i, p.eta_t, aperture);
+  const Microfacet<J> m{model.distribution, exp(J(std::log(model.alpha), 0)), model.g1_form};
+  const J f = aperture_average(m, p.eta_i, p.eta_t, rule);
+  if (!(f.a > 0.0) || !std::isfinite(f.a)) return 0.0;  // no signal: no information
+  const double d = f.v[0] / f.a;
+  return std::isfinite(d) ? d : 0.0;
+}
+
+double planned_value(const Microfacet<double>& model, const PlannedPoint& p,
+                     const ApertureOptions& aperture) {
+  if (is_point(aperture)) return bsdf(model, p.wi, p.wo, p.eta_i, p.eta_t);
+  return aperture_average(model, p.wi, p.wo, p.eta_i, p.eta_t, aperture).value;
 }
 
 namespace {
@@ -50,10 +79,10 @@ std::vector<PointInfo> point_infos(const Microfacet<double>& model,
   out.reserve(points.size());
   for (const auto& p : points) {
     PointInfo info;
-    const double f = bsdf(model, p.wi, p.wo, p.eta_i, p.eta_t);
+    const double f = planned_value(model, p, o.aperture);
     if (f > o.drop_below_floor * o.noise.floor && f > 0.0) {
       const double s = o.noise.relative_at(f);
-      info.g = dlogf_dlogalpha(model, p);
+      info.g = dlogf_dlogalpha(model, p, o.aperture);
       info.w = 1.0 / (s * s);
     }
     out.push_back(info);

@@ -5,7 +5,9 @@
 // so sigma(log alpha) = I^-1/2 and sigma(alpha) = alpha sigma(log alpha) (Cramer-Rao bound, which
 // the covariance of fit.hpp reaches at the optimum). With a free overall scale (d log f / d log
 // scale = 1) the 2x2 information matrix is inverted instead. The derivative comes from ceres::Jet
-// through the templated model (microfacet.hpp), the same code the fit differentiates.
+// through the templated model (microfacet.hpp), the same code the fit differentiates. With a
+// detector (or source) cone the model is the aperture average through the fixed rule of
+// aperture.hpp built at the true alpha, differentiated the same way (what the averaged fit sees).
 #pragma once
 
 #include <cstddef>
@@ -13,6 +15,7 @@
 #include <string>
 #include <vector>
 
+#include "gonio/analysis/aperture.hpp"
 #include "gonio/analysis/microfacet.hpp"
 #include "gonio/analysis/vec3.hpp"
 
@@ -38,6 +41,8 @@ struct DesignOptions {
   // Points whose predicted value falls below drop_below_floor * noise.floor would be flagged
   // below the floor and dropped by the fit; they are given no information.
   double drop_below_floor = 1.0;
+  // Cone half-angles of the fitted model: both 0, the point value; else the aperture average.
+  ApertureOptions aperture;
   std::optional<std::string> validate() const;
 };
 
@@ -53,6 +58,15 @@ struct SigmaPrediction {
 
 // d log f / d log alpha at one point (0 where the model vanishes).
 double dlogf_dlogalpha(const Microfacet<double>& model, const PlannedPoint& point);
+
+// The same with the options' aperture (the point value when both half-angles are 0). Throws
+// std::invalid_argument for refused aperture options, like make_aperture_rule.
+double dlogf_dlogalpha(const Microfacet<double>& model, const PlannedPoint& point,
+                       const ApertureOptions& aperture);
+
+// The model's value at one point as the fit sees it (point value or aperture average).
+double planned_value(const Microfacet<double>& model, const PlannedPoint& point,
+                     const ApertureOptions& aperture);
 
 // Predicted sigma(alpha) of a fit of `model`'s distribution on `points`, at the true `model`.
 SigmaPrediction predict_sigma(const Microfacet<double>& model,

@@ -67,7 +67,12 @@ double travel(Kinematics k, const AxisAngles& a, const AxisAngles& from) {
   return t;
 }
 
-std::string limits_text(const AxisLimits& l) { return "[" + deg(l.min) + ", " + deg(l.max) + "] deg"; }
+// Appended piecewise: GCC 12 at -O3 warns falsely (-Wrestrict, bug 105329) on "..." + std::string.
+std::string limits_text(const AxisLimits& l) {
+  std::string text = "[";
+  text.append(deg(l.min)).append(", ").append(deg(l.max)).append("] deg");
+  return text;
+}
 
 }  // namespace
 

@@ -114,19 +114,20 @@ int run_export(const ExportOptions& o) {
     }
     gd::ZemaxTable table;
     try {
-      table = gd::zemax_table(samples, side);
+      table = gd::zemax_table(samples, side, metadata);
     } catch (const std::invalid_argument& e) {
       throw ClientError(kExitRefused, std::string(e.what()) + " (choose the other --side)");
     }
     for (std::size_t i = 0; i < table.incidences.size(); ++i) {
-      // In-plane data integrated as isotropic about the normal spread an oblique lobe into a
-      // ring: the TIS is then an overestimate (docs/file-formats.md, "TIS method").
+      // More scattered than incident: the data or the out-of-plane assumption is off here.
       if (table.tis[i] > 1.0)
         std::cerr << "gonioctl export: warning: TIS " << table.tis[i] << " > 1 at incidence "
-                  << table.incidences[i]
-                  << " deg: an in-plane sweep does not determine the TIS of an oblique lobe; "
-                     "measure out of plane or use the value at normal incidence\n";
+                  << table.source_incidences[i]
+                  << " deg: check the reference beam and the detector solid angle of the run\n";
     }
+    if (const auto it = table.comments.find("skipped_incidence_deg"); it != table.comments.end())
+      std::cerr << "gonioctl export: note: incidences " << it->second
+                << " deg left out of the Zemax file: past the critical angle there is no refracted direction\n";
     text = gd::write_zemax(metadata, table);
   }
   if (o.out.empty()) {

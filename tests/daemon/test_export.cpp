@@ -3,6 +3,7 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <cstdio>
 #include <numbers>
 
 #include "gonio/analysis/albedo.hpp"
@@ -107,58 +108,83 @@ TEST(ExportCsv, BadRowsNameTheLine) {
   EXPECT_THROW(gd::parse_csv(""), gd::ParseError);
 }
 
+// The refracted angle of a source at theta_i from air into n = 1.51, degrees.
+double refracted(double theta_i) { return std::asin(std::sin(theta_i * kDegree) / 1.51) / kDegree; }
+
+// Where an in-plane sample sits in the table: (incidence, azimuth row, radial) indices.
+struct Cell {
+  std::size_t i, a, k;
+};
+Cell cell_of(const gd::ZemaxTable& t, double theta_i, double theta_o) {
+  const std::size_t i = index_of(t.source_incidences, theta_i);
+  const double theta0 = t.incidences[i];
+  std::size_t k = 0;
+  double best = 1e9;
+  for (std::size_t j = 0; j < t.radials.size(); ++j)
+    if (std::abs(t.radials[j] - std::abs(theta_o - theta0)) < best) best = std::abs(t.radials[j] - std::abs(theta_o - theta0)), k = j;
+  EXPECT_LT(best, 1e-6) << "no radial for theta_o " << theta_o << " at theta_i " << theta_i;
+  // Row 0 points from w0 toward the normal, i.e. toward smaller theta_o; row 180 the other way.
+  return {i, theta_o <= theta0 ? 0 : t.azimuths.size() - 1, k};
+}
+
 TEST(ExportZemax, MeasuredCellsRoundTripAndTisMatchesTheFile) {
   const auto samples = paper_like();
-  const gd::ZemaxTable table = gd::zemax_table(samples, "transmission");
+  const gd::ZemaxTable table = gd::zemax_table(samples, "transmission", metadata());
   const std::string text = gd::write_zemax(metadata(), table);
-  for (const char* key : {"Source", "Symmetry\tPlaneSymmetrical", "SpectralContent", "ScatterType\tBTDF",
-                          "SampleRotation", "AngleOfIncidence\t3", "ScatterAzimuth\t2", "ScatterRadial",
-                          "DataBegin", "TIS\t", "DataEnd"})
+  for (const char* key : {"Source\tMeasured", "Symmetry\tPlaneSymmetrical", "SpectralContent\tMonochrome",
+                          "ScatterType\tBTDF", "SampleRotation\t1\n15\n", "AngleOfIncidence\t3",
+                          "ScatterAzimuth\t37", "ScatterRadial", "\n\nMonochrome\nDataBegin\nTIS\t", "DataEnd",
+                          "# out_of_plane: assumed"})
     EXPECT_NE(text.find(key), std::string::npos) << key;
   const gd::ZemaxTable back = gd::parse_zemax(text);
   EXPECT_EQ(back.comments.at("wavelength_nm"), "632.8");
   EXPECT_EQ(back.comments.at("btdf_convention"), "transmitted");
-  ASSERT_EQ(back.incidences, (std::vector<double>{0, 30, 60}));
-  ASSERT_EQ(back.azimuths, (std::vector<double>{0, 180}));
-  ASSERT_EQ(back.radials.size(), 18u + 1u);  // 0..85 step 5, plus the refined 12.5
-  // Every measured sample sits in its cell unchanged.
+  ASSERT_EQ(back.source_incidences, (std::vector<double>{0, 30, 60}));
+  // AngleOfIncidence is Zemax's "specular reflected or transmitted angle": the refracted one.
+  ASSERT_EQ(back.incidences.size(), 3u);
+  for (std::size_t i = 0; i < 3; ++i) EXPECT_NEAR(back.incidences[i], refracted(back.source_incidences[i]), 1e-8);
+  ASSERT_EQ(back.azimuths.front(), 0.0);
+  ASSERT_EQ(back.azimuths.back(), 180.0);
+  // Every measured sample sits in its in-plane cell unchanged.
   std::size_t checked = 0;
   for (const auto& s : samples) {
     if (s.masked) continue;
-    const std::size_t i = index_of(back.incidences, s.theta_i);
-    const std::size_t a = index_of(back.azimuths, gd::polar_azimuth(s.theta_o, s.phi_o));
-    const std::size_t k = index_of(back.radials, std::abs(s.theta_o));
-    if (s.theta_o == 0) {
-      EXPECT_EQ(back.values[i][0][k], s.bsdf);
-      EXPECT_EQ(back.values[i][1][k], s.bsdf);
-    } else {
-      EXPECT_EQ(back.values[i][a][k], s.bsdf) << s.theta_i << " " << s.theta_o;
-    }
+    const Cell c = cell_of(back, s.theta_i, s.theta_o);
+    EXPECT_EQ(back.values[c.i][c.a][c.k], s.bsdf) << s.theta_i << " " << s.theta_o;
     ++checked;
   }
   EXPECT_EQ(checked, samples.size() - 1);
-  // The interpolated radial 12.5 at incidence 30 lies between its neighbours' values.
-  const std::size_t k = index_of(back.radials, 12.5);
-  const double lo = find(samples, 30, 10)->bsdf, hi = find(samples, 30, 15)->bsdf;
-  EXPECT_NEAR(back.values[1][0][k], 0.5 * (lo + hi), 1e-12);
-  // The masked point (60, -85) is beyond the measured range of its row: 0.
-  EXPECT_EQ(back.values[2][1][index_of(back.radials, 85)], 0.0);
-  // The TIS written equals the TIS of the table read back.
-  for (std::size_t i = 0; i < back.incidences.size(); ++i) EXPECT_EQ(back.tis[i], gd::zemax_tis(back, i));
+  // A radial only another incidence measured: interpolated linearly in theta_o. At theta_i 30,
+  // row 180, radial 5 (from normal incidence) is theta_o = theta0 + 5, between 20 and 25.
+  {
+    const std::size_t k = index_of(back.radials, 5);
+    const double theta_o = back.incidences[1] + 5;
+    const double lo = find(samples, 30, 20)->bsdf, hi = find(samples, 30, 25)->bsdf;
+    EXPECT_NEAR(back.values[1].back()[k], lo + (theta_o - 20) / 5 * (hi - lo), 1e-12);
+  }
+  // The masked point (60, -85) is left out: no radial reaches it (|-85 - theta0| = 120 deg).
+  EXPECT_LT(back.radials.back(), 120.0 - 1e-6);
+  // The TIS written equals the TIS of the table read back, and no cell is negative.
+  for (std::size_t i = 0; i < back.incidences.size(); ++i) {
+    EXPECT_EQ(back.tis[i], gd::zemax_tis(back, i));
+    for (const auto& row : back.values[i])
+      for (const double v : row) EXPECT_GE(v, 0.0);
+  }
 }
 
 TEST(ExportZemax, TisOfAConstantBsdfIsPiTimesTheValue) {
   // int_0^{pi/2} c cos sin dtheta * 2 pi = pi c, closed form; trapezoid at 0.5 deg: error ~1e-5.
   std::vector<gd::ExportSample> samples;
   for (double t = -90.0; t <= 90.0; t += 0.5) samples.push_back({0, t, 0, "reflection", 0.25, 0, 0, 0, false});
-  const auto table = gd::zemax_table(samples, "reflection");
+  const auto table = gd::zemax_table(samples, "reflection", metadata());
   EXPECT_EQ(table.scatter_type, "BRDF");
   EXPECT_NEAR(table.tis[0], std::numbers::pi * 0.25, 1e-4);
 }
 
 TEST(ExportZemax, TisAgreesWithSimpsonAndWithTheAlbedoOfGgx) {
-  // GGX, normal incidence from air, sampled densely in the plane: the azimuth-isotropic TIS is
-  // exact in the limit, so it must match the albedo integrator's T within the discretisation.
+  // GGX, normal incidence from air, sampled densely in the plane: the table is exactly
+  // symmetric about the normal there, so its TIS must match the albedo integrator's T within
+  // the discretisation.
   const ga::Microfacet<double> model{ga::Distribution::ggx, 0.394, ga::G1Form::exact};
   const double eta = 1.51;
   const ga::Vec3d wi{0, 0, 1};
@@ -173,7 +199,7 @@ TEST(ExportZemax, TisAgreesWithSimpsonAndWithTheAlbedoOfGgx) {
     s.bsdf = ga::bsdf(model, wi, wo, 1.0, eta);
     samples.push_back(s);
   }
-  const auto table = gd::zemax_table(samples, "transmission");
+  const auto table = gd::zemax_table(samples, "transmission", metadata());
   // Independent: composite Simpson over [0, 90] deg of f cos sin on the +theta half, times 2 pi.
   double simpson = 0;
   for (int k = 0; k <= n; ++k) {
@@ -183,24 +209,70 @@ TEST(ExportZemax, TisAgreesWithSimpsonAndWithTheAlbedoOfGgx) {
   }
   simpson *= step * kDegree / 3.0 * 2.0 * std::numbers::pi;
   const ga::Albedo albedo = ga::albedo(model, wi, 1.0, eta, 1e-8);
-  // Simpson (O(h^4)) is the independent reference for the data's own integral; the albedo
-  // integrator is independent of the sampling altogether.
   EXPECT_NEAR(simpson, albedo.T, 1e-5 * albedo.T);
   // The file's trapezoid TIS is O(h^2): 1.8e-4 relative low at 0.25 deg (measured), so 5e-4.
   EXPECT_NEAR(table.tis[0], simpson, 5e-4 * simpson);
   EXPECT_NEAR(table.tis[0], albedo.T, 5e-4 * albedo.T);
-  EXPECT_LT(table.tis[0], albedo.T);  // f cos sin is concave over most of the lobe: trapezoid low
   RecordProperty("tis", std::to_string(table.tis[0]));
   RecordProperty("albedo_T", std::to_string(albedo.T));
 }
 
+TEST(ExportZemax, TisAtObliqueIncidenceAgreesWithTheModelsHemisphericalIntegral) {
+  // The paper's incidences, GGX alpha 0.394, n 1.51, lit from air, sampled in the plane only
+  // (0.5 deg steps, as a rig would): the table's TIS, with its stated out-of-plane assumption,
+  // against the albedo integrator's T (the cosine-weighted integral of f_t over the whole
+  // hemisphere, independent of any table). The tolerance is the assumption's error, measured:
+  // +0.1% / -0.4% / -1.2% / +5.3% at 0 / 30 / 60 / 80 deg. (The old revolution of the in-plane
+  // profile about the normal gave 0.946 / 3.85 / 5.40 / 4.69 on these samples; revolving it about
+  // the refracted direction instead gives 1.04 / 1.46 / 2.40 at 30 / 60 / 80.)
+  const ga::Microfacet<double> model{ga::Distribution::ggx, 0.394, ga::G1Form::exact};
+  const double eta = 1.51;
+  std::vector<gd::ExportSample> samples;
+  const std::vector<double> incidences{0, 30, 60, 80};
+  for (const double theta_i : incidences) {
+    const ga::Vec3d wi{-std::sin(theta_i * kDegree), 0, std::cos(theta_i * kDegree)};
+    for (int k = -179; k <= 179; ++k) {
+      const double theta = 0.5 * k;
+      const ga::Vec3d wo{std::sin(theta * kDegree), 0, -std::cos(theta * kDegree)};
+      samples.push_back({theta_i, theta, 0, "transmission", ga::bsdf(model, wi, wo, 1.0, eta), 0, 0, 0, false});
+    }
+  }
+  const auto table = gd::zemax_table(samples, "transmission", metadata());
+  ASSERT_EQ(table.source_incidences, incidences);
+  const std::vector<double> tolerance{0.002, 0.01, 0.02, 0.07};
+  for (std::size_t i = 0; i < incidences.size(); ++i) {
+    const double theta_i = incidences[i];
+    const ga::Vec3d wi{-std::sin(theta_i * kDegree), 0, std::cos(theta_i * kDegree)};
+    const double T = ga::albedo(model, wi, 1.0, eta, 1e-8).T;
+    EXPECT_NEAR(table.tis[i], T, tolerance[i] * T) << "theta_i " << theta_i;
+    EXPECT_LT(table.tis[i], 1.0);
+    RecordProperty("tis_" + std::to_string(static_cast<int>(theta_i)), std::to_string(table.tis[i]));
+    RecordProperty("T_" + std::to_string(static_cast<int>(theta_i)), std::to_string(T));
+    std::printf("theta_i %2.0f: TIS %.5f, model T %.5f, relative %+.4f\n", theta_i, table.tis[i], T, table.tis[i] / T - 1);
+  }
+}
+
+TEST(ExportZemax, NeedsTheIndexAndSkipsIncidencesPastTheCriticalAngle) {
+  auto m = metadata();
+  m.sample_index = 0;
+  EXPECT_THROW(gd::zemax_table(paper_like(), "transmission", m), std::invalid_argument);
+  // Lit from glass, 60 deg is past asin(1/1.51) = 41.5 deg: no refracted direction.
+  m = metadata();
+  m.lit_from = "glass";
+  const auto table = gd::zemax_table(paper_like(), "transmission", m);
+  EXPECT_EQ(table.source_incidences, (std::vector<double>{0, 30}));
+  EXPECT_NEAR(table.incidences[1], std::asin(1.51 * std::sin(30 * kDegree)) / kDegree, 1e-8);
+  EXPECT_EQ(table.comments.at("skipped_incidence_deg"), "60");
+  EXPECT_NE(gd::write_zemax(m, table).find("# skipped_incidence_deg: 60"), std::string::npos);
+}
+
 TEST(ExportZemax, TruncatedOrInconsistentFilesAreRefused) {
-  const auto text = gd::write_zemax(metadata(), gd::zemax_table(paper_like(), "transmission"));
+  const auto text = gd::write_zemax(metadata(), gd::zemax_table(paper_like(), "transmission", metadata()));
   EXPECT_THROW(gd::parse_zemax(text.substr(0, text.size() / 2)), gd::ParseError);
   std::string wrong = text;
-  wrong.replace(wrong.find("ScatterAzimuth\t2"), 16, "ScatterAzimuth\t3");
+  wrong.replace(wrong.find("ScatterAzimuth\t37"), 17, "ScatterAzimuth\t38");
   EXPECT_THROW(gd::parse_zemax(wrong), gd::ParseError);
-  EXPECT_THROW(gd::zemax_table(paper_like(), "reflection"), std::invalid_argument);
+  EXPECT_THROW(gd::zemax_table(paper_like(), "reflection", metadata()), std::invalid_argument);
 }
 
 TEST(ExportPabopto, OneFilePerIncidenceRoundTrips) {
@@ -212,10 +284,17 @@ TEST(ExportPabopto, OneFilePerIncidenceRoundTrips) {
     const gd::PaboptoFile back = gd::parse_pabopto(text);
     EXPECT_EQ(name, "transmission_" + std::to_string(static_cast<int>(back.intheta)));
     EXPECT_EQ(back.params.at("wavelength_nm"), "632.8");
+    EXPECT_EQ(back.inphi, 180.0);  // the source direction's azimuth: forward scatter is phi 0
+    // The keys a pab-opto reader (Radiance pabopto2bsdf) scans for, spelled as it expects.
+    EXPECT_NE(text.find("\n#intheta "), std::string::npos);
+    EXPECT_NE(text.find("\n#inphi 180\n"), std::string::npos);
+    EXPECT_NE(text.find("\n#format: theta phi BSDF\n"), std::string::npos);
     EXPECT_EQ(back.params.at("detector_solid_angle_sr"), "0.000239");
     EXPECT_EQ(back.params.at("sample_rotation_deg"), "15");
     for (const auto& p : back.points) {
-      const double theta_o = (p.phi == 180.0 ? -1 : 1) * p.theta;
+      // Transmitted directions lie past 90 deg from the lit side's normal.
+      EXPECT_GT(p.theta, 90.0);
+      const double theta_o = (p.phi == 180.0 ? -1 : 1) * (180.0 - p.theta);
       const auto* s = find(samples, back.intheta, theta_o);
       ASSERT_NE(s, nullptr) << back.intheta << " " << theta_o;
       EXPECT_EQ(p.value, s->bsdf);
@@ -238,13 +317,15 @@ TEST(ExportZemax, PlannerAngleNoiseAndTheHalfPlaneAtNormalIncidence) {
     full.push_back(s);
     if (k >= 0) half.push_back(s);
   }
-  full.push_back({29.999999999999996, 10, 0, "transmission", 1, 0, 0, 0, false});
-  full.push_back({30.000000000000004, 20, 0, "transmission", 1, 0, 0, 0, false});
-  const auto table_full = gd::zemax_table(full, "transmission");
-  const auto table_half = gd::zemax_table(half, "transmission");
-  ASSERT_EQ(table_full.incidences, (std::vector<double>{0, 30}));
-  ASSERT_EQ(table_full.radials.size(), 19u);
+  for (auto* run : {&full, &half}) {
+    run->push_back({29.999999999999996, 10, 0, "transmission", 1, 0, 0, 0, false});
+    run->push_back({30.000000000000004, 20, 0, "transmission", 1, 0, 0, 0, false});
+  }
+  const auto table_full = gd::zemax_table(full, "transmission", metadata());
+  const auto table_half = gd::zemax_table(half, "transmission", metadata());
+  ASSERT_EQ(table_full.source_incidences, (std::vector<double>{0, 30}));
+  ASSERT_EQ(table_full.radials.size(), 19u + 2u);  // 0..90 step 5, and |10 - theta0|, |20 - theta0|
   EXPECT_NEAR(table_half.tis[0], table_full.tis[0], 1e-12);
-  EXPECT_EQ(table_half.values[0][0], table_half.values[0][1]);
+  EXPECT_EQ(table_half.values[0].front(), table_half.values[0].back());
   EXPECT_EQ(gd::write_pabopto(metadata(), full).count("transmission_30"), 1u);
 }

@@ -204,90 +204,153 @@ CsvFile parse_csv(std::string_view text) {
 
 // ---------------------------------------------------------------- Zemax
 
-ZemaxTable zemax_table(const std::vector<ExportSample>& samples, const std::string& side) {
-  struct Point {
-    double theta, azimuth, value;
-  };
-  std::map<double, std::vector<Point>> by_incidence;
-  std::set<double> azimuths, radials;
+namespace {
+
+// One incidence's in-plane profile: signed theta_o (degrees, from the normal of wo's side) ->
+// f, sorted; lookups are linear between neighbours, exact on a measured angle, 0 outside.
+struct Profile {
+  std::vector<std::pair<double, double>> points;
+  double at(double theta) const {
+    const auto upper = std::lower_bound(points.begin(), points.end(),
+                                        std::make_pair(theta, -std::numeric_limits<double>::infinity()));
+    if (upper == points.end()) return 0;
+    if (upper->first == theta) return upper->second;  // the first reading if repeated
+    if (upper == points.begin()) return 0;
+    const auto lower = upper - 1;
+    const double t = (theta - lower->first) / (upper->first - lower->first);
+    return lower->second + t * (upper->second - lower->second);
+  }
+  // g = f cos(theta_o) at the in-plane projected coordinate beta = sin(theta_o).
+  double projected(double beta) const {
+    if (!(std::abs(beta) < 1.0)) return 0;  // beyond the horizon
+    const double theta = std::asin(beta);
+    return at(theta / kDegree) * std::cos(theta);
+  }
+};
+
+// The cell value under the projected-space assumption (export.hpp). Rows 0 and 180 are the
+// plane of incidence itself and read the profile directly, so measured values stay exact.
+double cell_value(const Profile& profile, double theta0, double radial, double azimuth) {
+  if (azimuth == 0) return profile.at(tidy(theta0 - radial));
+  if (azimuth == 180) return profile.at(tidy(theta0 + radial));
+  const Direction w = zemax_direction(theta0, radial, azimuth);
+  if (w.z <= 0) return 0;  // below the horizon of wo's side
+  const double beta0 = std::sin(theta0 * kDegree);
+  const double dx = w.x - beta0, dy = w.y, r = std::hypot(dx, dy);
+  if (r == 0) return profile.at(theta0);
+  // Azimuth of the offset from the direction toward the normal (-x): 0 .. pi.
+  const double psi = std::acos(std::clamp(-dx / r, -1.0, 1.0));
+  const double g = profile.projected(beta0 - r) * (1 - psi / std::numbers::pi) +
+                   profile.projected(beta0 + r) * (psi / std::numbers::pi);
+  return g / w.z;
+}
+
+std::string joined(const std::vector<double>& xs) {
+  std::string out;
+  for (std::size_t k = 0; k < xs.size(); ++k) out += (k ? "\t" : "") + number(xs[k]);
+  return out;
+}
+
+}  // namespace
+
+Direction zemax_direction(double theta0_deg, double radial_deg, double azimuth_deg) {
+  const double t0 = theta0_deg * kDegree, rho = radial_deg * kDegree, psi = azimuth_deg * kDegree;
+  const double c0 = std::cos(t0), s0 = std::sin(t0), cr = std::cos(rho), sr = std::sin(rho);
+  // w0 cos(rho) + sin(rho) (cos(psi) t + sin(psi) y), t = (-cos t0, 0, sin t0) toward the normal.
+  return {s0 * cr - sr * std::cos(psi) * c0, sr * std::sin(psi), c0 * cr + sr * std::cos(psi) * s0};
+}
+
+ZemaxTable zemax_table(const std::vector<ExportSample>& samples, const std::string& side,
+                       const ExportMetadata& metadata, const ZemaxOptions& options) {
+  const bool reflection = side == "reflection";
+  if (!reflection && !(metadata.sample_index > 0))
+    throw std::invalid_argument("a BTDF table needs the sample's refractive index (rig [sample] index) "
+                                "to place the refracted direction");
+  if (!(options.azimuth_step_deg > 0 && options.azimuth_step_deg <= 180))
+    throw std::invalid_argument("azimuth_step_deg must be in (0, 180]");
+  // Snell for the refracted direction: eta_i sin(theta_i) = eta_t sin(theta0).
+  const double eta_ratio = metadata.lit_from == "glass" ? metadata.sample_index : 1.0 / metadata.sample_index;
+  std::map<double, Profile> by_incidence;
+  std::size_t out_of_plane = 0;
   for (const ExportSample& s : samples) {
     if (s.side != side || s.masked) continue;
-    const double theta = std::abs(tidy(s.theta_o));
-    const double azimuth = tidy(polar_azimuth(tidy(s.theta_o), tidy(s.phi_o)));
-    by_incidence[tidy(s.theta_i)].push_back({theta, azimuth, s.bsdf});
-    radials.insert(theta);
-    if (theta > 0) azimuths.insert(azimuth);  // theta 0 has no azimuth: it belongs to every row
+    double theta_i = tidy(s.theta_i), theta_o = tidy(s.theta_o);
+    const double phi = tidy(polar_azimuth(0.0, tidy(s.phi_o)));
+    if (phi == 180) theta_o = -theta_o;  // the backward half written with a positive theta_o
+    else if (phi != 0) {
+      ++out_of_plane;
+      continue;
+    }
+    if (theta_i < 0) theta_i = -theta_i, theta_o = -theta_o;  // the mirror image
+    by_incidence[theta_i].points.emplace_back(tidy(theta_o), s.bsdf);
   }
   if (by_incidence.empty())
-    throw std::invalid_argument("the run has no unmasked " + side + " sample to export");
+    throw std::invalid_argument("the run has no unmasked in-plane " + side + " sample to export");
   ZemaxTable table;
-  table.scatter_type = side == "reflection" ? "BRDF" : "BTDF";
-  const bool half = std::all_of(azimuths.begin(), azimuths.end(), [](double a) { return a <= 180.0; });
-  if (half) {
-    // In-plane (and any half-circle) data: both halves of the plane of incidence exist as rows.
-    azimuths.insert(0.0);
-    azimuths.insert(180.0);
-    table.symmetry = "PlaneSymmetrical";
-  } else {
-    table.symmetry = "Asymmetrical";
+  table.scatter_type = reflection ? "BRDF" : "BTDF";
+  table.symmetry = "PlaneSymmetrical";
+  std::vector<double> skipped;
+  std::vector<Profile> profiles;
+  std::set<double> radials;
+  for (auto& [theta_i, profile] : by_incidence) {
+    const double sine = reflection ? std::sin(theta_i * kDegree) : eta_ratio * std::sin(theta_i * kDegree);
+    if (sine >= 1.0) {
+      skipped.push_back(theta_i);  // past the critical angle: no refracted direction to centre on
+      continue;
+    }
+    auto& points = profile.points;
+    std::stable_sort(points.begin(), points.end(), [](auto& a, auto& b) { return a.first < b.first; });
+    // At normal incidence the planner measures one half of the plane only (the other is equal
+    // by the symmetry of an isotropic sample): mirror it.
+    if (theta_i == 0 && points.front().first >= 0) {
+      const std::size_t n = points.size();
+      for (std::size_t k = 0; k < n; ++k)
+        if (points[k].first > 0) points.emplace_back(-points[k].first, points[k].second);
+      std::stable_sort(points.begin(), points.end(), [](auto& a, auto& b) { return a.first < b.first; });
+    }
+    const double theta0 = tidy(std::asin(sine) / kDegree);
+    for (const auto& [theta_o, value] : points) radials.insert(tidy(std::abs(theta_o - theta0)));
+    table.incidences.push_back(theta0);
+    table.source_incidences.push_back(theta_i);
+    profiles.push_back(profile);
   }
-  table.azimuths.assign(azimuths.begin(), azimuths.end());
+  if (table.incidences.empty())
+    throw std::invalid_argument("every " + side + " incidence is past the critical angle: no refracted direction");
   table.radials.assign(radials.begin(), radials.end());
-  for (auto& [incidence, points] : by_incidence) {
-    table.incidences.push_back(incidence);
-    std::vector<std::vector<double>> rows;
+  const auto rows = static_cast<std::size_t>(std::ceil(180.0 / options.azimuth_step_deg - 1e-9));
+  for (std::size_t a = 0; a <= rows; ++a) table.azimuths.push_back(a == rows ? 180.0 : tidy(static_cast<double>(a) * options.azimuth_step_deg));
+  for (std::size_t i = 0; i < table.incidences.size(); ++i) {
+    std::vector<std::vector<double>> cells;
     for (const double azimuth : table.azimuths) {
-      std::vector<std::pair<double, double>> row;  // (theta, value)
-      for (const Point& p : points)
-        if (p.theta == 0 || p.azimuth == azimuth) row.emplace_back(p.theta, p.value);
-      std::sort(row.begin(), row.end());
-      std::vector<double> cells(table.radials.size(), 0.0);
-      for (std::size_t k = 0; k < table.radials.size(); ++k) {
-        const double theta = table.radials[k];
-        const auto upper = std::lower_bound(row.begin(), row.end(), std::make_pair(theta, -std::numeric_limits<double>::infinity()));
-        if (upper == row.end()) continue;  // beyond the measured range: 0
-        if (upper->first == theta) {
-          cells[k] = upper->second;  // measured here (the first reading if repeated)
-        } else if (upper != row.begin()) {
-          const auto lower = upper - 1;
-          const double t = (theta - lower->first) / (upper->first - lower->first);
-          cells[k] = lower->second + t * (upper->second - lower->second);
-        }
-      }
-      rows.push_back(std::move(cells));
+      std::vector<double> row;
+      for (const double radial : table.radials) row.push_back(cell_value(profiles[i], table.incidences[i], radial, azimuth));
+      cells.push_back(std::move(row));
     }
-    // At normal incidence the planner measures one half of the plane only (the other is the
-    // same by symmetry): give the empty half the measured one's values.
-    if (incidence == 0 && table.azimuths.size() == 2 && table.symmetry == "PlaneSymmetrical") {
-      const auto empty = [&](std::size_t a) {
-        for (const Point& p : points)
-          if (p.theta > 0 && p.azimuth == table.azimuths[a]) return false;
-        return true;
-      };
-      if (empty(1) && !empty(0)) rows[1] = rows[0];
-      if (empty(0) && !empty(1)) rows[0] = rows[1];
-    }
-    table.values.push_back(std::move(rows));
+    table.values.push_back(std::move(cells));
   }
   for (std::size_t i = 0; i < table.incidences.size(); ++i) table.tis.push_back(zemax_tis(table, i));
+  table.comments["theta_i_deg"] = joined(table.source_incidences);
+  if (!skipped.empty()) table.comments["skipped_incidence_deg"] = joined(skipped);
+  if (out_of_plane) table.comments["out_of_plane_samples_left_out"] = std::to_string(out_of_plane);
   return table;
 }
 
 double zemax_tis(const ZemaxTable& table, std::size_t incidence) {
   const auto& rows = table.values.at(incidence);
+  const double theta0 = table.incidences.at(incidence);
   const std::size_t n = table.radials.size();
-  // Polar integral of each row: int f cos(theta) sin(theta) dtheta, trapezoid in radians.
+  // Per azimuth row: int f cos(theta_o) sin(rho) drho, trapezoid in radians.
   std::vector<double> polar(rows.size(), 0.0);
   for (std::size_t a = 0; a < rows.size(); ++a) {
-    for (std::size_t k = 0; k + 1 < n; ++k) {
-      const double t0 = table.radials[k] * kDegree, t1 = table.radials[k + 1] * kDegree;
-      const double g0 = rows[a][k] * std::cos(t0) * std::sin(t0);
-      const double g1 = rows[a][k + 1] * std::cos(t1) * std::sin(t1);
-      polar[a] += 0.5 * (g0 + g1) * (t1 - t0);
-    }
+    const auto integrand = [&](std::size_t k) {
+      const Direction w = zemax_direction(theta0, table.radials[k], table.azimuths[a]);
+      return rows[a][k] * std::max(w.z, 0.0) * std::sin(table.radials[k] * kDegree);
+    };
+    for (std::size_t k = 0; k + 1 < n; ++k)
+      polar[a] += 0.5 * (integrand(k) + integrand(k + 1)) * (table.radials[k + 1] - table.radials[k]) * kDegree;
   }
   const auto& az = table.azimuths;
-  if (az.size() == 1) return 2.0 * std::numbers::pi * polar[0];  // one row: isotropic
+  if (az.size() == 1) return 2.0 * std::numbers::pi * polar[0];  // one row: symmetric about w0
   double sum = 0;
   if (table.symmetry == "PlaneSymmetrical") {
     // Trapezoid over [first, last] azimuth (0..180), doubled for the mirror half.
@@ -307,11 +370,21 @@ double zemax_tis(const ZemaxTable& table, std::size_t incidence) {
 std::string write_zemax(const ExportMetadata& metadata, const ZemaxTable& table) {
   std::ostringstream out;
   out << "# gonio measured " << table.scatter_type << ", Zemax tabular BSDF (docs/file-formats.md)\n"
-      << "# units: angles in degrees, BSDF in 1/sr; ScatterRadial = polar angle of wo from the "
-         "normal of its side, ScatterAzimuth = azimuth of wo from the forward plane of incidence\n"
-      << "# cells not measured at an incidence are interpolated linearly in theta; 0 beyond its range\n"
-      << "# TIS: trapezoid of BSDF cos(theta) sin(theta) in theta, trapezoid in azimuth (x2 when "
-         "PlaneSymmetrical)\n";
+      << "# units: angles in degrees, BSDF in 1/sr\n"
+      << "# AngleOfIncidence: angle theta0 of the " << (table.scatter_type == "BRDF" ? "specular" : "refracted")
+      << " direction w0 from the normal of its side (Zemax's meaning); theta_i_deg: the source's incidence\n"
+      << "# ScatterRadial: angle of wo from w0; ScatterAzimuth: about w0, 0 = from w0 toward the normal\n"
+      << "# rows 0 and 180 deg: the plane of incidence as measured (interpolated linearly in theta_o "
+         "between measured angles, 0 beyond the measured range)\n"
+      << "# out_of_plane: assumed, not measured: f cos(theta_o) taken as a function of the projected "
+         "offset beta - beta0, interpolated linearly in its azimuth between the two in-plane values "
+         "at the same |beta - beta0| (Harvey projected-space assumption; exact at normal incidence)\n"
+      << "# TIS: trapezoid of BSDF cos(theta_o) sin(radial) over the radial grid, trapezoid over "
+         "azimuth 0..180, x2 (PlaneSymmetrical)\n";
+  for (const auto& [key, value] : table.comments) {
+    if (key == "theta_i_deg" || key == "skipped_incidence_deg" || key == "out_of_plane_samples_left_out")
+      out << "# " << key << ": " << value << "\n";
+  }
   metadata_lines(out, metadata);
   const auto list = [&out](const std::vector<double>& xs) {
     for (std::size_t k = 0; k < xs.size(); ++k) out << (k ? "\t" : "") << number(xs[k]);
@@ -399,6 +472,12 @@ ZemaxTable parse_zemax(std::string_view text) {
   table.azimuths = counted("ScatterAzimuth");
   table.radials = counted("ScatterRadial");
   keyword("Monochrome");
+  if (const auto it = table.comments.find("theta_i_deg"); it != table.comments.end()) {
+    for (std::string_view x : words(it->second)) table.source_incidences.push_back(to_double(x, 0, "theta_i_deg"));
+    if (table.source_incidences.size() != table.incidences.size())
+      throw ParseError("theta_i_deg lists " + std::to_string(table.source_incidences.size()) +
+                       " incidences, AngleOfIncidence " + std::to_string(table.incidences.size()));
+  }
   keyword("DataBegin");
   for (std::size_t i = 0; i < table.incidences.size(); ++i) {
     auto [w, line] = keyword("TIS");
@@ -431,11 +510,16 @@ std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
   for (const auto& [key, members] : groups) {
     const ExportSample& first = *members.front();
     std::ostringstream out;
-    out << "#datafile gonio measured " << (first.side == "reflection" ? "BRDF" : "BTDF")
+    const bool transmission = first.side == "transmission";
+    // Header keys as pab-opto's readers take them (Radiance pabopto2bsdf: "#intheta", "#inphi",
+    // "#format: theta phi BSDF", "#sample_name"); our extra metadata rides on "#param" lines,
+    // which those readers skip. Z is the lit side's normal; directions point away from the surface.
+    out << "#datafile gonio measured " << (transmission ? "BTDF" : "BRDF")
         << " (pab-opto Mountain text, docs/file-formats.md)\n"
         << "#sample_name \"" << metadata.sample_name << "\"\n"
-        << "#param intheta " << number(tidy(first.theta_i)) << "\n"
-        << "#param inphi 0\n"
+        << "#intheta " << number(std::abs(tidy(first.theta_i))) << "\n"
+        // The source lies on the -x side for a positive theta_i (docs/geometry.md).
+        << "#inphi " << (tidy(first.theta_i) < 0 ? "0" : "180") << "\n"
         << "#param side " << first.side << "\n"
         << "#param lit_from " << metadata.lit_from << "\n"
         << "#param btdf_convention " << metadata.btdf_convention << "\n"
@@ -445,10 +529,13 @@ std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
         << "#param sample_index " << number(metadata.sample_index) << "\n"
         << "#param run_id " << metadata.run_id << "\n"
         << "#param software_version " << metadata.software_version << "\n"
-        << "#format: theta\tphi\tBSDF\n";
-    for (const ExportSample* s : members)
-      out << number(std::abs(tidy(s->theta_o))) << '\t' << number(tidy(polar_azimuth(tidy(s->theta_o), tidy(s->phi_o)))) << '\t'
-          << number(s->bsdf) << "\n";
+        << "#format: theta phi BSDF\n";
+    for (const ExportSample* s : members) {
+      // theta from +Z over the whole sphere: a transmitted wo lies past 90 deg.
+      const double theta = std::abs(tidy(s->theta_o));
+      out << number(transmission ? tidy(180.0 - theta) : theta) << '\t'
+          << number(tidy(polar_azimuth(tidy(s->theta_o), tidy(s->phi_o)))) << '\t' << number(s->bsdf) << "\n";
+    }
     files[key] = out.str();
   }
   return files;
@@ -464,7 +551,7 @@ PaboptoFile parse_pabopto(std::string_view text) {
     if (line.empty()) continue;
     if (line.front() == '#') {
       auto w = words(line.substr(1));
-      // Both "#param intheta 30" and the older "#intheta 30" spellings.
+      // "#intheta 30" (what pab-opto readers scan for) and "#param intheta 30" alike.
       if (!w.empty() && w[0] == "param") w.erase(w.begin());
       if (w.size() >= 2 && !w[0].ends_with(':')) {
         const std::string key(w[0]);
@@ -484,7 +571,7 @@ PaboptoFile parse_pabopto(std::string_view text) {
     file.points.push_back({to_double(w[0], number_of_line, "theta"), to_double(w[1], number_of_line, "phi"),
                            to_double(w[2], number_of_line, "BSDF")});
   }
-  if (!have_theta) throw ParseError("no '#param intheta' line: the incidence of the file is unknown");
+  if (!have_theta) throw ParseError("no '#intheta' line: the incidence of the file is unknown");
   return file;
 }
 

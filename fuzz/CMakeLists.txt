@@ -11,10 +11,10 @@ if(NOT CMAKE_CXX_FLAGS MATCHES "fuzzer-no-link")
                   "coverage inside them. Use scripts/fuzz.sh, or set CMAKE_CXX_FLAGS as it does.")
 endif()
 
-# The plan parser is compiled in from its source rather than through gonio_daemon_common, so the
+# The plan parser (with the planner's point order, order.cpp) is compiled in from its source rather than through gonio_daemon_common, so the
 # fuzz build needs neither SQLite nor the store and exporters (less to build, less to break).
 add_library(gonio_fuzz_entry STATIC entry_points.cpp ${PROJECT_SOURCE_DIR}/daemon/common/src/plan.cpp
-  ${PROJECT_SOURCE_DIR}/daemon/common/src/rig_model.cpp)
+  ${PROJECT_SOURCE_DIR}/daemon/common/src/order.cpp ${PROJECT_SOURCE_DIR}/daemon/common/src/rig_model.cpp)
 target_include_directories(gonio_fuzz_entry
   PUBLIC ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/daemon/common/include)
 target_compile_definitions(gonio_fuzz_entry

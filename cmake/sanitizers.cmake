@@ -6,12 +6,45 @@
 # the Modbus link shared by axes (tests/drivers/modbus), gonio-sim's servers in-process
 # (tests/simulators), the store's writer (daemon_test_store) and the detector over TCP. Every
 # executable in those folders counts, so a new test file there is covered without an edit here.
+# Every folder CMake has processed, to skip the listed ones that a tree does not have (yet).
+function(gonio_all_subdirs dir out)
+  get_property(subdirs DIRECTORY ${dir} PROPERTY SUBDIRECTORIES)
+  set(all ${subdirs})
+  foreach(sub IN LISTS subdirs)
+    gonio_all_subdirs(${sub} more)
+    list(APPEND all ${more})
+  endforeach()
+  set(${out} ${all} PARENT_SCOPE)
+endfunction()
+gonio_all_subdirs(${PROJECT_SOURCE_DIR} GONIO_ALL_SUBDIRS)
+
+# GCC's -Wmaybe-uninitialized is unreliable with sanitizer instrumentation (GCC's manual says so for
+# -fsanitize=address): at -O1 it flags std::function inside libstdc++'s <regex>, which cpp-httplib
+# and a few tests use. Off for the targets of those folders in the sanitizer trees only; the normal
+# build keeps the warning.
+if((GONIO_SANITIZE OR GONIO_TSAN) AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
+  foreach(dir daemon/goniod tests/support tests/daemon tests/simulators tests/integration tests/reliability)
+    if(${PROJECT_SOURCE_DIR}/${dir} IN_LIST GONIO_ALL_SUBDIRS)
+      get_property(targets DIRECTORY ${PROJECT_SOURCE_DIR}/${dir} PROPERTY BUILDSYSTEM_TARGETS)
+      foreach(target IN LISTS targets)
+        get_target_property(type ${target} TYPE)
+        if(type MATCHES "EXECUTABLE|LIBRARY" AND NOT type STREQUAL "INTERFACE_LIBRARY")
+          target_compile_options(${target} PRIVATE -Wno-maybe-uninitialized)
+        endif()
+      endforeach()
+    endif()
+  endforeach()
+endif()
+
 set(GONIO_CONCURRENT_TEST_DIRS tests/integration tests/drivers/modbus tests/simulators)
 set(GONIO_CONCURRENT_TEST_EXTRA daemon_test_store detector_tcp_test)
 
 add_custom_target(gonio_concurrent_tests)
 set(GONIO_CONCURRENT_TESTS "")
 foreach(dir IN LISTS GONIO_CONCURRENT_TEST_DIRS)
+  if(NOT ${PROJECT_SOURCE_DIR}/${dir} IN_LIST GONIO_ALL_SUBDIRS)
+    continue()
+  endif()
   get_property(targets DIRECTORY ${PROJECT_SOURCE_DIR}/${dir} PROPERTY BUILDSYSTEM_TARGETS)
   foreach(target IN LISTS targets)
     get_target_property(type ${target} TYPE)

@@ -1,11 +1,12 @@
 #!/usr/bin/env bash
 # Builds the libFuzzer targets (fuzz/) with clang and runs each one for a while (docs/fuzzing.md).
-#   scripts/fuzz.sh                  every target 20 s
+#   scripts/fuzz.sh --smoke          every target 20 s (what scripts/test.sh runs in CI)
+#   scripts/fuzz.sh                  the same
 #   scripts/fuzz.sh --long           every target 10 min
 #   scripts/fuzz.sh --seconds 5 rig_parser plan_parser
 # Two targets run at a time (FUZZ_JOBS, default 2). Exit status 1 if any target found a crash;
 # the input is saved under build-fuzz/fuzz-artifacts/<target>/ and belongs, once fixed, in
-# tests/fuzz_regressions/<target>/.
+# tests/fuzz_regressions/<target>/. Seeds: fuzz/corpus/<target>/ and tests/fuzz_regressions/<target>/.
 set -euo pipefail
 
 root=$(cd "$(dirname "$0")/.." && pwd)
@@ -16,9 +17,10 @@ all_targets=(protocol_decoder rig_parser plan_parser detector_reply modbus_statu
 targets=()
 while [ $# -gt 0 ]; do
   case "$1" in
+    --smoke) seconds=20 ;;
     --long) seconds=600 ;;
     --seconds) shift; seconds=${1:?--seconds needs a number} ;;
-    -h|--help) sed -n 2,9p "$0"; exit 0 ;;
+    -h|--help) sed -n 2,11p "$0"; exit 0 ;;
     -*) echo "fuzz.sh: unknown option $1 (see --help)" >&2; exit 2 ;;
     *) targets+=("$1") ;;
   esac
@@ -39,18 +41,21 @@ echo "fuzz.sh: built in $(( $(date +%s) - start )) s; running ${#targets[@]} tar
 
 run_one() {
   local t=$1 work="$build/fuzz-corpus/$1" artifacts="$build/fuzz-artifacts/$1/"
+  local seeds=("$root/fuzz/corpus/$1")
+  [ -d "$root/tests/fuzz_regressions/$1" ] && seeds+=("$root/tests/fuzz_regressions/$1")
   mkdir -p "$work" "$artifacts"
   # New inputs go to the work folder; the committed seeds stay as they are.
   ASAN_OPTIONS=detect_leaks=1:abort_on_error=0 UBSAN_OPTIONS=print_stacktrace=1 \
     "$build/fuzz/fuzz_$t" -max_total_time="$seconds" -timeout=10 -rss_limit_mb=2048 \
       -max_len=8192 -print_final_stats=1 -artifact_prefix="$artifacts" \
-      "$work" "$root/fuzz/corpus/$t" >"$build/fuzz-$t.log" 2>&1
+      "$work" "${seeds[@]}" >"$build/fuzz-$t.log" 2>&1
 }
 
 declare -A pids=()
 failed=()
 for t in "${targets[@]}"; do
   while [ "$(jobs -rp | wc -l)" -ge "$jobs" ]; do wait -n || true; done
+  echo "fuzz.sh: $t: started ($seconds s)"
   run_one "$t" & pids[$t]=$!
 done
 for t in "${targets[@]}"; do
@@ -65,4 +70,8 @@ for t in "${targets[@]}"; do
   fi
 done
 echo "fuzz.sh: total $(( $(date +%s) - start )) s"
-[ ${#failed[@]} -eq 0 ] || { echo "fuzz.sh: crashes in: ${failed[*]}" >&2; exit 1; }
+if [ ${#failed[@]} -gt 0 ]; then
+  echo "fuzz.sh: crashes in: ${failed[*]}. Reproduce: $build/fuzz/fuzz_<target> <input>; once fixed," >&2
+  echo "fuzz.sh: copy the input to tests/fuzz_regressions/<target>/ (docs/fuzzing.md, 'When it finds a crash')." >&2
+  exit 1
+fi

@@ -9,7 +9,7 @@
 
 namespace gonio::analysis {
 
-double NoiseModel::relative_at(double f) const {
+double BsdfNoise::relative_at(double f) const {
   // f <= 0: the point carries no signal; an infinite relative noise gives it zero information.
   if (!(f > 0.0)) return std::numeric_limits<double>::infinity();
   return std::hypot(relative, floor / f);

@@ -8,6 +8,7 @@
 #include "files_commands.hpp"
 #include "fit_commands.hpp"
 #include "physics_commands.hpp"
+#include "plan_commands.hpp"
 
 int main(int argc, char** argv) {
   CLI::App app{"gonioctl: operate a gonio rig and check the microfacet physics"};
@@ -18,6 +19,7 @@ int main(int argc, char** argv) {
   gonio::cli::add_client_commands(app, exit_code);
   gonio::cli::add_fit_commands(app, exit_code);
   gonio::cli::add_files_commands(app, exit_code);
+  gonio::cli::add_plan_commands(app, exit_code);
   try {
     app.parse(argc, argv);
   } catch (const CLI::ParseError& e) {

@@ -21,9 +21,10 @@
 
 namespace gonio::analysis {
 
-// Expected noise of one measurement: a relative part and an absolute floor (1/sr, e.g. the
-// detector's NEP over P_i Omega_d cos theta_s), added in quadrature: s = hypot(relative, floor/f).
-struct NoiseModel {
+// Expected noise of one BSDF value (reduction.hpp's NoiseModel is that of a detector reading): a
+// relative part and an absolute floor (1/sr, e.g. the detector's NEP over P_i Omega_d cos theta_s),
+// added in quadrature: s = hypot(relative, floor/f).
+struct BsdfNoise {
   double relative = 0.03;
   double floor = 0.0;
   double relative_at(double f) const;
@@ -36,7 +37,7 @@ struct PlannedPoint {
 };
 
 struct DesignOptions {
-  NoiseModel noise;
+  BsdfNoise noise;
   bool fit_scale = false;  // an overall scale is fitted too (costs information)
   // Points whose predicted value falls below drop_below_floor * noise.floor would be flagged
   // below the floor and dropped by the fit; they are given no information.

@@ -10,3 +10,12 @@ endforeach()
 if(TARGET bench_detector AND TARGET gonio_test_usbtmc)
   target_link_libraries(bench_detector PRIVATE gonio_test_usbtmc)
 endif()
+# bench_perf (the performance report of issue 7, scripts/perf.sh): goniod + gonio-sim through the
+# test harness, the planner and the store; bench_analysis and bench_fit run as child programs
+# (scripts/perf.sh builds them; a row says n/a when one is missing).
+if(TARGET bench_perf AND TARGET gonio_test_support)
+  target_link_libraries(bench_perf PRIVATE gonio_daemon_common gonio_protocol gonio_test_support)
+  add_dependencies(bench_perf goniod gonio-sim)
+  target_compile_definitions(bench_perf PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+    BENCH_ANALYSIS_BIN="$<TARGET_FILE:bench_analysis>" BENCH_FIT_BIN="$<TARGET_FILE:bench_fit>")
+endif()

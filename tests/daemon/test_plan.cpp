@@ -195,3 +195,39 @@ TEST(Plan, FitTableAsksForAFitOnCompletion) {
             std::string::npos);
   EXPECT_NE(refusal(std::string(kMinimal) + "[fit]\nsolver = 1\n", rig).find("solver"), std::string::npos);
 }
+
+// The full transmitted hemisphere on the out-of-plane rig (plans/full-hemisphere.toml): the elevation
+// changes with every point, so no two points share the slow axes' pose. The planner's order holds
+// the same points, needs less motion than the nested loop by a margin (the first planner, arm sweeps
+// per slow-axis pose chained greedily, needed twice the nested loop's), and stays near the motion
+// lower bound: every point must be entered by at least its cheapest incoming move.
+TEST(Plan, FullHemisphereOrderBeatsTheNestedLoopAndNearsTheBound) {
+  const gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/out-of-plane.toml");
+  const gd::Plan plan = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/full-hemisphere.toml", rig);
+  const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
+  ASSERT_GT(expanded.points.size(), 500u);
+  const auto nested_points = gd::nested_loop_order(expanded.points);
+  const auto naive = gd::estimate(plan, rig, nested_points);
+  // The same points: every (theta_i, phi_o, theta_o) once in both orders.
+  auto keys = [](const std::vector<gd::SweepPoint>& points) {
+    std::vector<std::tuple<double, double, double>> out;
+    for (const auto& p : points) out.emplace_back(p.point.theta_i, p.point.phi_o, p.point.theta_o);
+    std::sort(out.begin(), out.end());
+    return out;
+  };
+  EXPECT_EQ(keys(expanded.points), keys(nested_points));
+  EXPECT_EQ(expanded.estimate.integration, naive.integration);
+  EXPECT_LT(expanded.estimate.motion, 0.8 * naive.motion);
+  double bound = 0;
+  for (const auto& b : expanded.points) {
+    if (b.masked) continue;
+    double cheapest = gd::move_time(rig, ga::AxisAngles{}, b.axes);
+    for (const auto& a : expanded.points)
+      if (&a != &b && !a.masked) cheapest = std::min(cheapest, gd::move_time(rig, a.axes, b.axes));
+    bound += cheapest;
+  }
+  EXPECT_GE(expanded.estimate.motion, bound * (1 - 1e-12));
+  EXPECT_LT(expanded.estimate.motion, 1.25 * bound);
+  std::printf("full hemisphere: motion %.1f s planner, %.1f s nested loop, %.1f s lower bound; total %.1f s vs %.1f s\n",
+              expanded.estimate.motion, naive.motion, bound, expanded.estimate.total(), naive.total());
+}

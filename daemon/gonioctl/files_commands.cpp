@@ -3,9 +3,13 @@
 // writers are the pure ones of gonio/daemon/export.hpp.
 #include "files_commands.hpp"
 
+#include <fcntl.h>
+#include <unistd.h>
+
+#include <cerrno>
 #include <cmath>
+#include <cstring>
 #include <filesystem>
-#include <fstream>
 #include <iostream>
 #include <memory>
 #include <numbers>
@@ -70,14 +74,39 @@ std::vector<gd::ExportSample> samples_from(const json& body) {
   return out;
 }
 
+// Writes `text` to `path`, never through a symbolic link: a link planted at the name could
+// otherwise send the file outside the folder the operator named (O_NOFOLLOW refuses it).
 void write_file(const std::filesystem::path& path, const std::string& text) {
-  std::ofstream file(path, std::ios::binary);
-  file << text;
-  file.close();
-  if (!file) throw ClientError(kExitRefused, "cannot write " + path.string() + ": check the folder exists and is writable");
+  const int fd = ::open(path.c_str(), O_WRONLY | O_CREAT | O_TRUNC | O_NOFOLLOW | O_CLOEXEC, 0644);
+  if (fd < 0) {
+    const int error = errno;
+    if (error == ELOOP)
+      throw ClientError(kExitRefused, "will not write " + path.string() + ": it is a symbolic link; remove it or name another file");
+    throw ClientError(kExitRefused, "cannot write " + path.string() + ": " + std::strerror(error) +
+                                        "; check the folder exists and is writable");
+  }
+  std::size_t done = 0;
+  while (done < text.size()) {
+    const ssize_t n = ::write(fd, text.data() + done, text.size() - done);
+    if (n < 0 && errno == EINTR) continue;
+    if (n <= 0) {
+      const int error = errno;
+      ::close(fd);
+      throw ClientError(kExitRefused, "cannot write " + path.string() + ": " + std::strerror(error));
+    }
+    done += static_cast<std::size_t>(n);
+  }
+  if (::close(fd) != 0) throw ClientError(kExitRefused, "cannot write " + path.string() + ": " + std::strerror(errno));
+}
+
+// RUN is a run id; it also goes into file names, so nothing but digits.
+void check_run_id(const std::string& run) {
+  if (run.empty() || run.find_first_not_of("0123456789") != std::string::npos)
+    throw ClientError(kExitUsage, "RUN must be a run id (a number); `gonioctl runs` lists them, not '" + run + "'");
 }
 
 int run_export(const ExportOptions& o) {
+  check_run_id(o.run_id);
   ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
   const json run = client.get("/v1/runs/" + o.run_id).json;
   const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
@@ -164,6 +193,7 @@ int run_plot(const PlotCommandOptions& o) {
   const bool png = o.out.ends_with(".png");
   if (!png && !o.out.ends_with(".svg"))
     throw ClientError(kExitUsage, "--out " + o.out + ": name a .svg or .png file");
+  check_run_id(o.run_id);
   ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
   const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
   const json rig = client.get("/v1/rig").json;

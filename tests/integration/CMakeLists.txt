@@ -9,3 +9,7 @@ foreach(src ${GONIO_INTEGRATION_TESTS})
     GONIO_SIM_BIN="$<TARGET_FILE:gonio-sim>" GONIOD_BIN="$<TARGET_FILE:goniod>"
     GONIOCTL_BIN="$<TARGET_FILE:gonioctl>")
 endforeach()
+# The files test reads exports back with the project's parsers and goniod's database directly.
+if(TARGET integration_test_files_e2e)
+  target_link_libraries(integration_test_files_e2e PRIVATE gonio_daemon_common SQLite::SQLite3)
+endif()

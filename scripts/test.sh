@@ -86,11 +86,12 @@ stage_build() {
 stage_asan() {
   local build=build-asan
   configure $build -DGONIO_SANITIZE=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"
-  cmake --build $build --parallel "$jobs"
+  # verify_asan_link_order=0: umockdev-wrapper preloads libumockdev-preload and the pty tests
+  # preload gonio_pty_shim, so libasan cannot come first in those processes' library lists (the
+  # build needs it too: gtest_discover_tests runs the USBTMC test under umockdev-wrapper).
+  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build $build --parallel "$jobs"
   reset_reports $build
   local reports=$root/$build/sanitizer-reports supp=$root/cmake/sanitizers
-  # verify_asan_link_order=0: umockdev-wrapper preloads libumockdev-preload and the pty tests
-  # preload gonio_pty_shim, so libasan cannot come first in those processes' library lists.
   export ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:detect_stack_use_after_return=1:verify_asan_link_order=0:log_path=$reports/asan"
   export LSAN_OPTIONS="suppressions=$supp/lsan.supp:print_suppressions=0"
   export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:log_path=$reports/ubsan"

@@ -1,9 +1,9 @@
 # goniod: wires the store, the devices, the run engine and the HTTP API together.
-add_library(goniod_core STATIC hardware.cpp engine.cpp api.cpp)
+add_library(goniod_core STATIC hardware.cpp engine.cpp api.cpp fitter.cpp)
 target_include_directories(goniod_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(goniod_core
   PUBLIC gonio_daemon_common gonio_drivers gonio_protocol gonio_analysis PkgConfig::HTTPLIB Threads::Threads
-  PRIVATE gonio_warnings)
+  PRIVATE gonio_warnings spdlog::spdlog)
 add_executable(goniod main.cpp)
 target_link_libraries(goniod PRIVATE goniod_core spdlog::spdlog CLI11::CLI11 gonio_warnings)
 # sd_notify readiness, stopping and watchdog pings when libsystemd is found (optional).

@@ -3,7 +3,9 @@
 #include <httplib.h>
 
 #include <algorithm>
+#include <cctype>
 #include <chrono>
+#include <regex>
 
 #include "gonio/daemon/fit_input.hpp"
 #include "gonio/protocol/version.hpp"
@@ -61,16 +63,121 @@ bool same_token(const std::string& a, const std::string& b) {
   return diff == 0;
 }
 
-std::optional<std::int64_t> run_id(const httplib::Request& req) {
-  try {
-    size_t used = 0;
-    const std::string text = req.matches[1];
-    const long long v = std::stoll(text, &used);
-    if (used != text.size() || v <= 0) return std::nullopt;
-    return v;
-  } catch (...) {
+// Untrusted text quoted in a message: cut short so an answer stays small.
+std::string echo(const std::string& text) {
+  constexpr size_t kMax = 64;
+  return text.size() > kMax ? text.substr(0, kMax) + "..." : text;
+}
+
+// A run id in a path is a positive whole number (18 digits at most: no overflow).
+std::optional<std::int64_t> parse_run_id(const std::string& text) {
+  if (text.empty() || text.size() > 18) return std::nullopt;
+  for (char c : text)
+    if (c < '0' || c > '9') return std::nullopt;
+  const long long v = std::stoll(text);
+  if (v <= 0) return std::nullopt;
+  return v;
+}
+
+// The run a path names: sends 400 for a malformed id, 404 for one that is not stored.
+std::optional<std::int64_t> find_run(const httplib::Request& req, httplib::Response& res, daemon::Store& store) {
+  const std::string text = req.matches[1];
+  const auto id = parse_run_id(text);
+  if (!id) {
+    send_error(res, gp::ErrorCode::bad_request,
+               "run id '" + echo(text) + "' is not a positive whole number (gonioctl runs lists the ids)");
     return std::nullopt;
   }
+  if (!store.run(*id)) {
+    send_error(res, gp::ErrorCode::not_found, "no run " + text + " (gonioctl runs lists them)");
+    return std::nullopt;
+  }
+  return id;
+}
+
+bool blank(const std::string& text) {
+  return std::all_of(text.begin(), text.end(), [](char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n'; });
+}
+
+// The body of a command that takes no fields: empty, or {}. Sends 400 and returns false otherwise.
+bool no_fields(const httplib::Request& req, httplib::Response& res, const std::string& verb) {
+  if (blank(req.body)) return true;
+  const json body = json::parse(req.body, nullptr, false);
+  std::string why;
+  if (body.is_discarded()) why = "the body is not valid JSON";
+  else if (!body.is_object()) why = "the body must be a JSON object";
+  else if (!body.empty()) why = "unknown field '" + echo(body.begin().key()) + "'";
+  if (why.empty()) return true;
+  send_error(res, gp::ErrorCode::bad_request, why + ": " + verb + " takes no fields (send no body, or {})");
+  return false;
+}
+
+// The endpoints, for answers about the wrong method (405) and unknown query parameters.
+struct Endpoint {
+  std::regex path;
+  std::vector<std::string> methods;
+  std::vector<std::string> params;
+};
+const std::vector<Endpoint>& endpoints() {
+  static const std::vector<Endpoint> all = {
+      {std::regex("/v1/status"), {"GET"}, {}},
+      {std::regex("/v1/rig"), {"GET"}, {}},
+      {std::regex("/v1/runs"), {"GET", "POST"}, {}},
+      {std::regex("/v1/runs/[^/]+"), {"GET"}, {}},
+      {std::regex("/v1/runs/[^/]+/(samples|events)"), {"GET"}, {}},
+      {std::regex("/v1/runs/[^/]+/fits"), {"GET", "POST"}, {}},
+      {std::regex("/v1/runs/[^/]+/(pause|resume|abort)"), {"POST"}, {}},
+      {std::regex("/v1/estop"), {"POST"}, {}},
+      {std::regex("/v1/events"), {"GET"}, {"after"}},
+  };
+  return all;
+}
+const Endpoint* endpoint_of(const std::string& path) {
+  for (const auto& e : endpoints())
+    if (std::regex_match(path, e.path)) return &e;
+  return nullptr;
+}
+
+// Why a request path is refused before routing: an encoded slash, backslash or NUL (which would
+// let one segment pose as several), or a "." / ".." segment. Empty: the path is fine.
+std::string path_trick(const httplib::Request& req) {
+  std::string raw = req.target.substr(0, req.target.find('?'));
+  std::string lower = raw;
+  std::transform(lower.begin(), lower.end(), lower.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  for (const char* bad : {"%2f", "%5c", "%00"})
+    if (lower.find(bad) != std::string::npos) return std::string("an encoded '") + (bad[2] == 'f' ? "/" : bad[2] == 'c' ? "\\" : "NUL") + "'";
+  if (req.path.find('\\') != std::string::npos) return "a backslash";
+  if (req.path.find('\0') != std::string::npos) return "a NUL byte";
+  size_t start = 0;
+  while (start <= req.path.size()) {
+    const size_t end = std::min(req.path.find('/', start), req.path.size());
+    const std::string segment = req.path.substr(start, end - start);
+    if (segment == "." || segment == "..") return "a '" + segment + "' segment";
+    start = end + 1;
+  }
+  return "";
+}
+
+// The media type of a Content-Type header, lower case, without parameters.
+std::string media_type(const std::string& header) {
+  std::string type = header.substr(0, header.find(';'));
+  while (!type.empty() && (type.back() == ' ' || type.back() == '\t')) type.pop_back();
+  while (!type.empty() && (type.front() == ' ' || type.front() == '\t')) type.erase(type.begin());
+  std::transform(type.begin(), type.end(), type.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  return type;
+}
+
+json fit_json(const daemon::FitRecord& f) {
+  json settings = json::parse(f.settings_json, nullptr, false);
+  json result = json::parse(f.result_json, nullptr, false);
+  if (result.is_discarded() || !result.is_object()) result = json::object();
+  return json{{"id", f.id},
+              {"run_id", f.run_id},
+              {"created_at", f.created_at},
+              {"settings", settings.is_discarded() ? json(nullptr) : settings},
+              {"report", result.value("report", json(nullptr))},
+              {"input", result.value("input", json(nullptr))},
+              {"software_version", result.value("software_version", std::string())}};
 }
 
 }  // namespace
@@ -90,7 +197,10 @@ gp::EventMessage to_message(const daemon::EventRecord& e) {
 void EventHub::publish(const daemon::EventRecord& event) {
   {
     std::lock_guard lock(mutex_);
-    recent_.push_back(to_message(event));
+    // In id order: the engine and the fitter append to the store from their own threads.
+    auto at = recent_.end();
+    while (at != recent_.begin() && std::prev(at)->id > event.id) --at;
+    recent_.insert(at, to_message(event));
     while (recent_.size() > 4096) recent_.pop_front();
   }
   changed_.notify_all();
@@ -114,9 +224,10 @@ void EventHub::close() {
   changed_.notify_all();
 }
 
-Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, std::string token)
-    : rig_(rig), store_(store), engine_(engine), hub_(hub), token_(std::move(token)),
-      server_(std::make_unique<httplib::Server>()) {
+Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, Fitter& fitter,
+         std::string token, std::chrono::milliseconds fit_wait)
+    : rig_(rig), store_(store), engine_(engine), hub_(hub), fitter_(fitter), token_(std::move(token)),
+      fit_wait_(fit_wait), server_(std::make_unique<httplib::Server>()) {
   httplib::Server& s = *server_;
   s.set_payload_max_length(kMaxBody);
   s.set_exception_handler([](const httplib::Request&, httplib::Response& res, std::exception_ptr ep) {
@@ -131,25 +242,78 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   });
   s.set_error_handler([](const httplib::Request& req, httplib::Response& res) {
     if (!res.body.empty()) return;
-    if (res.status == 404)
-      send_error(res, gp::ErrorCode::not_found, "no such endpoint: " + req.method + " " + req.path + " (see docs/api.md)");
-    else if (res.status == 413)
-      send_error(res, gp::ErrorCode::too_large, "request body larger than 1 MiB");
-    else if (res.status == 400)
-      send_error(res, gp::ErrorCode::bad_request, "malformed HTTP request");
-  });
-  // Writes need the token; reads do not.
-  s.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
-    if (req.method == "GET" || req.method == "HEAD") return httplib::Server::HandlerResponse::Unhandled;
-    const std::string header = req.get_header_value("Authorization");
-    const std::string prefix = "Bearer ";
-    if (header.rfind(prefix, 0) != 0 || !same_token(header.substr(prefix.size()), token_)) {
-      send_error(res, gp::ErrorCode::unauthorized,
-                 "missing or wrong bearer token: send 'Authorization: Bearer <token>' with the "
-                 "contents of goniod's token file");
-      return httplib::Server::HandlerResponse::Handled;
+    const int status = res.status;
+    if (status == 404)
+      send_error(res, gp::ErrorCode::not_found, "no such endpoint: " + req.method + " " + echo(req.path) + " (see docs/api.md)");
+    else if (status == 413)
+      send_error(res, gp::ErrorCode::too_large, "request body larger than 1 MiB (a plan is a few kB)");
+    else if (status == 400)
+      send_error(res, gp::ErrorCode::bad_request, "malformed HTTP request (request line, headers or body framing)");
+    else {
+      // Anything else the HTTP layer refuses (414 URI too long, ...): JSON too, with its status.
+      send_error(res, status >= 500 ? gp::ErrorCode::internal : gp::ErrorCode::bad_request,
+                 "the HTTP layer refused the request (HTTP " + std::to_string(status) + ")");
+      res.status = status;
     }
-    return httplib::Server::HandlerResponse::Unhandled;
+  });
+  // Before routing, in this order: path tricks; the token for anything but a read; the method
+  // and query parameters of the endpoint; the body's framing and media type.
+  s.set_pre_routing_handler([this](const httplib::Request& req, httplib::Response& res) {
+    using R = httplib::Server::HandlerResponse;
+    if (const std::string trick = path_trick(req); !trick.empty()) {
+      send_error(res, gp::ErrorCode::bad_request,
+                 "the path " + echo(req.target.substr(0, req.target.find('?'))) + " contains " + trick +
+                     ": paths are plain /v1/... (see docs/api.md)");
+      return R::Handled;
+    }
+    const bool read = req.method == "GET" || req.method == "HEAD";
+    if (!read) {
+      const std::string header = req.get_header_value("Authorization");
+      const std::string prefix = "Bearer ";
+      if (header.rfind(prefix, 0) != 0 || !same_token(header.substr(prefix.size()), token_)) {
+        send_error(res, gp::ErrorCode::unauthorized,
+                   "missing or wrong bearer token: send 'Authorization: Bearer <token>' with the "
+                   "contents of goniod's token file");
+        return R::Handled;
+      }
+    }
+    const bool chunked = req.get_header_value("Transfer-Encoding").find("chunked") != std::string::npos;
+    if (!read && !chunked && !req.has_header("Content-Length")) {
+      // RFC 9112 6.3: a request with neither Content-Length nor Transfer-Encoding has no body
+      // (curl -X POST without -d). httplib 0.11 would read to end of stream instead and answer a
+      // bare 400 after its read timeout, so the empty body is made explicit. The Request is
+      // httplib's own non-const object; only the handler's view of it is const.
+      const_cast<httplib::Request&>(req).headers.emplace("Content-Length", "0");
+    }
+    const Endpoint* endpoint = endpoint_of(req.path);
+    if (!endpoint) return R::Unhandled;  // 404 from the router
+    const std::string method = req.method == "HEAD" ? "GET" : req.method;
+    if (std::find(endpoint->methods.begin(), endpoint->methods.end(), method) == endpoint->methods.end()) {
+      std::string allow;
+      for (const auto& m : endpoint->methods) allow += (allow.empty() ? "" : ", ") + m;
+      send_error(res, gp::ErrorCode::method_not_allowed,
+                 req.method + " is not allowed on " + echo(req.path) + " (allowed: " + allow + ")");
+      res.set_header("Allow", allow);
+      return R::Handled;
+    }
+    for (const auto& [key, value] : req.params)
+      if (std::find(endpoint->params.begin(), endpoint->params.end(), key) == endpoint->params.end()) {
+        send_error(res, gp::ErrorCode::bad_request,
+                   "unknown query parameter '" + echo(key) + "' for " + method + " " + echo(req.path) +
+                       (endpoint->params.empty() ? " (it takes none)" : " (it takes: after)"));
+        return R::Handled;
+      }
+    if (read) return R::Unhandled;
+    const std::string length = req.get_header_value("Content-Length");
+    if ((chunked || (!length.empty() && length != "0")) &&
+        media_type(req.get_header_value("Content-Type")) != "application/json") {
+      const std::string type = req.get_header_value("Content-Type");
+      send_error(res, gp::ErrorCode::unsupported_media_type,
+                 "the body must be JSON sent as 'Content-Type: application/json', not " +
+                     (type.empty() ? std::string("without a Content-Type") : "'" + echo(type) + "'"));
+      return R::Handled;
+    }
+    return R::Unhandled;
   });
 
   s.Get("/v1/status", [this](const httplib::Request&, httplib::Response& res) {
@@ -176,15 +340,13 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     send(res, 200, json{{"runs", list}});
   });
   s.Get(R"(/v1/runs/([^/]+))", [this](const httplib::Request& req, httplib::Response& res) {
-    const auto id = run_id(req);
-    const auto run = id ? store_.run(*id) : std::nullopt;
-    if (!run) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]) + " (gonioctl runs lists them)");
-    send(res, 200, to_message(*run, true));
+    const auto id = find_run(req, res, store_);
+    if (!id) return;
+    send(res, 200, to_message(*store_.run(*id), true));
   });
   s.Get(R"(/v1/runs/([^/]+)/samples)", [this](const httplib::Request& req, httplib::Response& res) {
-    const auto id = run_id(req);
-    const auto run = id ? store_.run(*id) : std::nullopt;
-    if (!run) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]));
+    const auto id = find_run(req, res, store_);
+    if (!id) return;
     const auto points = store_.planned_points(*id);
     json list = json::array();
     for (const auto& x : store_.samples(*id)) {
@@ -221,13 +383,15 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     send(res, 200, json{{"run_id", *id}, {"samples", list}});
   });
   s.Get(R"(/v1/runs/([^/]+)/events)", [this](const httplib::Request& req, httplib::Response& res) {
-    const auto id = run_id(req);
-    if (!id || !store_.run(*id)) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]));
+    const auto id = find_run(req, res, store_);
+    if (!id) return;
     json list = json::array();
     for (const auto& e : store_.events(*id)) list.push_back(to_message(e));
     send(res, 200, json{{"run_id", *id}, {"events", list}});
   });
   s.Post("/v1/runs", [this](const httplib::Request& req, httplib::Response& res) {
+    if (blank(req.body))
+      return send_error(res, gp::ErrorCode::bad_request, "the body is empty: send {\"plan_toml\": the plan file's text}");
     const json body = json::parse(req.body, nullptr, false);
     if (body.is_discarded()) return send_error(res, gp::ErrorCode::bad_request, "the body is not valid JSON");
     gp::SubmitRequest submit;
@@ -262,9 +426,10 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   });
   auto command = [this](const char* verb) {
     return [this, verb](const httplib::Request& req, httplib::Response& res) {
-      const auto id = run_id(req);
-      if (!id || !store_.run(*id)) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]));
       const std::string verb_s = verb;
+      if (!no_fields(req, res, verb_s)) return;
+      const auto id = find_run(req, res, store_);
+      if (!id) return;
       const std::string refused = verb_s == "pause"    ? engine_.pause(*id)
                                   : verb_s == "resume" ? engine_.resume(*id)
                                                        : engine_.abort(*id);
@@ -276,40 +441,45 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   s.Post(R"(/v1/runs/([^/]+)/resume)", command("resume"));
   s.Post(R"(/v1/runs/([^/]+)/abort)", command("abort"));
   // Fits of a stored run (daemon/common fit_input.hpp): the body holds the settings that differ
-  // from the paper's protocol on the run's rig; the fit runs here on the stored samples.
-  auto fit_json = [](const daemon::FitRecord& f) {
-    json settings = json::parse(f.settings_json, nullptr, false);
-    json result = json::parse(f.result_json, nullptr, false);
-    if (result.is_discarded() || !result.is_object()) result = json::object();
-    return json{{"id", f.id},
-                {"run_id", f.run_id},
-                {"created_at", f.created_at},
-                {"settings", settings.is_discarded() ? json(nullptr) : settings},
-                {"report", result.value("report", json(nullptr))},
-                {"input", result.value("input", json(nullptr))},
-                {"software_version", result.value("software_version", std::string())}};
-  };
-  s.Post(R"(/v1/runs/([^/]+)/fits)", [this, fit_json](const httplib::Request& req, httplib::Response& res) {
-    const auto id = run_id(req);
-    if (!id || !store_.run(*id)) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]) + " (gonioctl runs lists them)");
-    const json body = req.body.empty() ? json::object() : json::parse(req.body, nullptr, false);
+  // from the paper's protocol on the run's rig. The settings are checked here; the fit runs on
+  // the fitter's thread while this handler waits up to fit_wait_ (gonioctl fit wants the answer),
+  // then answers 202 with the job: GET /v1/runs/{id}/fits lists the fit when it is done.
+  s.Post(R"(/v1/runs/([^/]+)/fits)", [this](const httplib::Request& req, httplib::Response& res) {
+    const auto id = find_run(req, res, store_);
+    if (!id) return;
+    const json body = blank(req.body) ? json::object() : json::parse(req.body, nullptr, false);
     if (body.is_discarded()) return send_error(res, gp::ErrorCode::bad_request, "the body is not valid JSON (fit settings, e.g. {\"models\":[\"ggx\"]})");
     try {
-      const daemon::StoredFit fit = daemon::fit_stored_run(store_, *id, body, gp::kSoftwareVersion);
-      send(res, 201, fit_json(fit.record));
-    } catch (const std::out_of_range& e) {
-      send_error(res, gp::ErrorCode::not_found, e.what());
+      const auto run = store_.run(*id);
+      const gp::Rig snapshot = gp::parse_rig(run->rig_toml, "run " + std::to_string(*id) + " rig snapshot");
+      (void)daemon::fit_settings_from_json(body, daemon::paper_fit_settings(snapshot));
     } catch (const std::invalid_argument& e) {
-      send_error(res, gp::ErrorCode::bad_request, e.what());
+      return send_error(res, gp::ErrorCode::bad_request, e.what());
+    } catch (const gp::RigError& e) {
+      return send_error(res, gp::ErrorCode::internal, std::string("the run's rig snapshot does not parse: ") + e.what());
+    }
+    const auto job = fitter_.submit(*id, body);
+    if (!job) return send_error(res, gp::ErrorCode::conflict, "the fitter's queue is full: wait for the queued fits (GET /v1/runs/" + std::to_string(*id) + "/fits) and try again");
+    const auto outcome = fitter_.wait(*job, fit_wait_);
+    if (!outcome)
+      return send(res, 202, json{{"job", *job}, {"run_id", *id}, {"state", "queued"},
+                                 {"wait", "GET /v1/runs/" + std::to_string(*id) + "/fits lists the fit when it is done; the event stream shows a 'fit' event"}});
+    using Outcome = Fitter::Outcome;
+    switch (outcome->status) {
+      case Outcome::Status::done: return send(res, 201, fit_json(outcome->record));
+      case Outcome::Status::not_found: return send_error(res, gp::ErrorCode::not_found, outcome->error);
+      case Outcome::Status::bad_request: return send_error(res, gp::ErrorCode::bad_request, outcome->error);
+      case Outcome::Status::failed: return send_error(res, gp::ErrorCode::internal, outcome->error);
     }
   });
-  s.Get(R"(/v1/runs/([^/]+)/fits)", [this, fit_json](const httplib::Request& req, httplib::Response& res) {
-    const auto id = run_id(req);
-    if (!id || !store_.run(*id)) return send_error(res, gp::ErrorCode::not_found, "no run " + std::string(req.matches[1]));
+  s.Get(R"(/v1/runs/([^/]+)/fits)", [this](const httplib::Request& req, httplib::Response& res) {
+    const auto id = find_run(req, res, store_);
+    if (!id) return;
     json list = json::array();
     for (const auto& f : store_.fits(*id)) list.push_back(fit_json(f));
     send(res, 200, json{{"run_id", *id}, {"fits", list}});
   });
+  // The body is ignored: an emergency stop is never refused for its form.
   s.Post("/v1/estop", [this](const httplib::Request&, httplib::Response& res) {
     engine_.emergency_stop();
     send(res, 202, json{{"accepted", "estop"}});
@@ -317,11 +487,11 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   s.Get("/v1/events", [this](const httplib::Request& req, httplib::Response& res) {
     std::int64_t after = 0;
     if (req.has_param("after")) {
-      try {
-        after = std::stoll(req.get_param_value("after"));
-      } catch (...) {
-        return send_error(res, gp::ErrorCode::bad_request, "'after' must be an event id");
-      }
+      const std::string text = req.get_param_value("after");
+      const bool zero = text == "0";
+      const auto id = zero ? std::optional<std::int64_t>(0) : parse_run_id(text);
+      if (!id) return send_error(res, gp::ErrorCode::bad_request, "'after' must be an event id (a whole number >= 0), not '" + echo(text) + "'");
+      after = *id;
     }
     res.set_header("Cache-Control", "no-cache");
     res.set_chunked_content_provider("text/event-stream", [this, after](size_t, httplib::DataSink& sink) mutable {

@@ -3,6 +3,7 @@
 // on loopback by default.
 #pragma once
 
+#include <chrono>
 #include <condition_variable>
 #include <deque>
 #include <memory>
@@ -10,6 +11,7 @@
 #include <string>
 
 #include "engine.hpp"
+#include "fitter.hpp"
 #include "gonio/protocol/messages.hpp"
 
 namespace httplib {
@@ -37,7 +39,9 @@ protocol::EventMessage to_message(const daemon::EventRecord& e);
 
 class Api {
  public:
-  Api(const protocol::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, std::string token);
+  // Fits (POST /v1/runs/{id}/fits) run on `fitter`; the handler waits for them up to fit_wait.
+  Api(const protocol::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, Fitter& fitter,
+      std::string token, std::chrono::milliseconds fit_wait = std::chrono::seconds(25));
   ~Api();
   // Binds host:port (port 0: any free port); returns the bound port or throws.
   int bind(const std::string& host, int port);
@@ -49,7 +53,9 @@ class Api {
   daemon::Store& store_;
   Engine& engine_;
   EventHub& hub_;
+  Fitter& fitter_;
   std::string token_;
+  std::chrono::milliseconds fit_wait_;
   std::unique_ptr<httplib::Server> server_;
 };
 

@@ -20,6 +20,7 @@
 
 #include "api.hpp"
 #include "engine.hpp"
+#include "fitter.hpp"
 #include "gonio/daemon/store.hpp"
 #include "gonio/protocol/rig.hpp"
 #include "gonio/protocol/version.hpp"
@@ -31,19 +32,28 @@
 
 namespace {
 
-// Reads the bearer token; refuses a file that others may read (chmod 600 fixes it).
+// Reads the bearer token; refuses a file that its group or others may read or write (chmod 600
+// fixes it), a missing or unreadable one, and a token too short to resist guessing.
 std::string read_token(const std::string& path) {
+  const std::string create = "'(umask 077; head -c 32 /dev/urandom | base64 > " + path + ")'";
   struct stat st {};
   if (::stat(path.c_str(), &st) != 0)
-    throw std::runtime_error("token file " + path + " does not exist: create it with "
-                             "'umask 077; head -c 32 /dev/urandom | base64 > " + path + "'");
-  if (st.st_mode & (S_IRWXG | S_IRWXO))
-    throw std::runtime_error("token file " + path + " is readable by others: run 'chmod 600 " + path + "'");
+    throw std::runtime_error("token file " + path + " does not exist: create it with " + create);
+  if (!S_ISREG(st.st_mode)) throw std::runtime_error("token file " + path + " is not a regular file: create it with " + create);
+  if (st.st_mode & (S_IRWXG | S_IRWXO)) {
+    char mode[8];
+    std::snprintf(mode, sizeof mode, "%03o", static_cast<unsigned>(st.st_mode & 0777));
+    throw std::runtime_error("token file " + path + " has mode " + mode +
+                             ": its group or others may read it; run 'chmod 600 " + path + "'");
+  }
   std::ifstream in(path);
+  if (!in) throw std::runtime_error("token file " + path + " cannot be read by this user: 'chown' it to goniod's user, mode 600");
   std::string token;
   std::getline(in, token);
-  while (!token.empty() && (token.back() == '\r' || token.back() == ' ')) token.pop_back();
-  if (token.size() < 16) throw std::runtime_error("token in " + path + " is shorter than 16 characters");
+  while (!token.empty() && (token.back() == '\r' || token.back() == ' ' || token.back() == '\t')) token.pop_back();
+  if (token.size() < 16)
+    throw std::runtime_error("the token in " + path + " is " + std::to_string(token.size()) +
+                             " characters, fewer than 16: write a longer one with " + create);
   return token;
 }
 
@@ -161,14 +171,22 @@ int main(int argc, char** argv) {
       }
     });
     gonio::goniod::EventHub hub;
-    gonio::goniod::EngineOptions options;
-    options.time_scale = time_scale;
-    gonio::goniod::Engine engine(rig, hardware, store, [&hub](const gonio::daemon::EventRecord& e) {
+    auto publish = [&hub](const gonio::daemon::EventRecord& e) {
       spdlog::info("run {}: {}: {}", e.run_id, e.kind, e.message);
       hub.publish(e);
+    };
+    // Fits run on their own thread; a run's completion (the engine's "completed" state event)
+    // queues the fit its plan's [fit] asks for.
+    gonio::goniod::Fitter fitter(store, publish, gonio::protocol::kSoftwareVersion);
+    gonio::goniod::EngineOptions options;
+    options.time_scale = time_scale;
+    gonio::goniod::Engine engine(rig, hardware, store, [&publish, &fitter](const gonio::daemon::EventRecord& e) {
+      publish(e);
+      fitter.on_event(e);
     }, options);
-    gonio::goniod::Api api(rig, store, engine, hub, token);
+    gonio::goniod::Api api(rig, store, engine, hub, fitter, token);
     const int port = api.bind(where.host, where.port);
+    fitter.start();
     engine.start();
 
     std::thread signals([&] {
@@ -190,6 +208,7 @@ int main(int argc, char** argv) {
     api.serve();
     systemd.stopping();
     engine.shutdown();
+    fitter.stop();  // after the engine: no completion can queue a fit any more
     if (signals.joinable()) {
       pthread_kill(signals.native_handle(), SIGTERM);  // wakes sigwait if the API stopped by itself
       signals.join();

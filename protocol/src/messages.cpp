@@ -9,6 +9,8 @@ const char* to_string(ErrorCode code) {
     case ErrorCode::bad_request: return "bad_request";
     case ErrorCode::unauthorized: return "unauthorized";
     case ErrorCode::not_found: return "not_found";
+    case ErrorCode::method_not_allowed: return "method_not_allowed";
+    case ErrorCode::unsupported_media_type: return "unsupported_media_type";
     case ErrorCode::conflict: return "conflict";
     case ErrorCode::too_large: return "too_large";
     case ErrorCode::plan_refused: return "plan_refused";
@@ -22,6 +24,8 @@ int http_status(ErrorCode code) {
     case ErrorCode::bad_request: return 400;
     case ErrorCode::unauthorized: return 401;
     case ErrorCode::not_found: return 404;
+    case ErrorCode::method_not_allowed: return 405;
+    case ErrorCode::unsupported_media_type: return 415;
     case ErrorCode::conflict: return 409;
     case ErrorCode::too_large: return 413;
     case ErrorCode::plan_refused: return 422;
@@ -40,8 +44,8 @@ std::optional<ErrorMessage> error_from_json(const nlohmann::json& j) {
   ErrorMessage out;
   const std::string code = e.value("code", "internal");
   for (ErrorCode c : {ErrorCode::bad_request, ErrorCode::unauthorized, ErrorCode::not_found,
-                      ErrorCode::conflict, ErrorCode::too_large, ErrorCode::plan_refused,
-                      ErrorCode::internal})
+                      ErrorCode::method_not_allowed, ErrorCode::conflict, ErrorCode::too_large,
+                      ErrorCode::unsupported_media_type, ErrorCode::plan_refused, ErrorCode::internal})
     if (code == to_string(c)) out.code = c;
   out.message = e.value("message", "");
   return out;

@@ -17,8 +17,10 @@ enum class ErrorCode {
   bad_request,      // 400: malformed JSON, wrong types, unknown fields
   unauthorized,     // 401: missing or wrong bearer token
   not_found,        // 404
+  method_not_allowed,  // 405: the path exists, the method does not (the answer's Allow header lists them)
   conflict,         // 409: the command does not fit the run's state
   too_large,        // 413
+  unsupported_media_type,  // 415: a body that is not Content-Type: application/json
   plan_refused,     // 422: the plan does not fit the rig (nothing moved)
   internal,         // 500
 };

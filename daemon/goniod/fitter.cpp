@@ -1,0 +1,232 @@
+#include "fitter.hpp"
+
+#include <spdlog/spdlog.h>
+
+#include <cmath>
+#include <ctime>
+#include <numbers>
+#include <stdexcept>
+
+#include "gonio/daemon/fit_input.hpp"
+#include "gonio/protocol/rig.hpp"
+
+namespace gonio::goniod {
+namespace {
+
+using nlohmann::json;
+
+constexpr std::size_t kKeptOutcomes = 64;
+// Two incidences closer than this are the same (the fit's default incidence_tolerance).
+constexpr double kSameIncidenceDeg = 0.5;
+
+std::string utc_now() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
+  const auto millis = std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
+  std::tm tm{};
+  gmtime_r(&seconds, &tm);
+  char text[40];
+  const size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &tm);
+  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
+  return text;
+}
+
+// The best model of a stored fit's report, with its alpha: what the "done" event names.
+json best_of(const json& report) {
+  json out{{"best", report.value("best", json(nullptr))}};
+  if (!out["best"].is_string()) return out;
+  for (const auto& f : report.value("fits", json::array()))
+    if (f.value("model", "") == out["best"].get<std::string>()) {
+      out["alpha"] = f.value("alpha", 0.0);
+      out["alpha_sigma"] = f.value("alpha_sigma", 0.0);
+    }
+  return out;
+}
+
+}  // namespace
+
+std::vector<json> fit_requests_for_plan(const daemon::FitOnCompletion& fit,
+                                        const std::vector<double>& plan_incidences) {
+  json base = json::object();
+  if (!fit.models.empty()) base["models"] = fit.models;
+  if (fit.point_model) base["aperture"] = "point";
+  if (fit.incidences_deg.empty()) return {base};
+  if (fit.incidences_deg.size() == 1) {
+    base["incidence"] = fit.incidences_deg.front();
+    return {base};
+  }
+  auto listed = [&](double deg) {
+    for (double d : fit.incidences_deg)
+      if (std::abs(d - deg) <= kSameIncidenceDeg) return true;
+    return false;
+  };
+  bool every = !plan_incidences.empty();
+  for (double rad : plan_incidences) every = every && listed(rad * 180.0 / std::numbers::pi);
+  if (every) {
+    base["selection"] = "all";
+    return {base};
+  }
+  std::vector<json> out;
+  for (double d : fit.incidences_deg) {
+    json one = base;
+    one["incidence"] = d;
+    out.push_back(one);
+  }
+  return out;
+}
+
+Fitter::Fitter(daemon::Store& store, Publish publish, std::string software_version, std::size_t max_queued)
+    : store_(store), publish_(std::move(publish)), software_version_(std::move(software_version)),
+      max_queued_(max_queued) {}
+
+Fitter::~Fitter() { stop(); }
+
+void Fitter::start() {
+  std::lock_guard lock(mutex_);
+  if (thread_.joinable()) return;
+  stopping_ = false;
+  thread_ = std::thread([this] { worker(); });
+}
+
+void Fitter::stop() {
+  {
+    std::lock_guard lock(mutex_);
+    stopping_ = true;
+    if (!queue_.empty()) spdlog::warn("fitter: {} queued fit(s) dropped at shutdown", queue_.size());
+    queue_.clear();
+  }
+  changed_.notify_all();
+  if (thread_.joinable()) thread_.join();
+}
+
+std::optional<std::int64_t> Fitter::enqueue(std::int64_t run_id, std::optional<json> request) {
+  std::int64_t id = 0;
+  {
+    std::lock_guard lock(mutex_);
+    if (stopping_ || queue_.size() >= max_queued_) return std::nullopt;
+    id = next_job_++;
+    queue_.push_back(Job{id, run_id, std::move(request)});
+  }
+  changed_.notify_all();
+  return id;
+}
+
+std::optional<std::int64_t> Fitter::submit(std::int64_t run_id, json request) {
+  return enqueue(run_id, std::move(request));
+}
+
+std::optional<Fitter::Outcome> Fitter::wait(std::int64_t job, std::chrono::milliseconds timeout) {
+  std::unique_lock lock(mutex_);
+  changed_.wait_for(lock, timeout, [&] { return stopping_ || finished_.count(job) > 0; });
+  const auto it = finished_.find(job);
+  if (it == finished_.end()) return std::nullopt;
+  return it->second;
+}
+
+void Fitter::on_event(const daemon::EventRecord& event) {
+  if (event.kind != "state" || event.run_id <= 0) return;
+  const json data = json::parse(event.data_json.empty() ? "{}" : event.data_json, nullptr, false);
+  if (data.is_discarded() || !data.is_object() || data.value("state", "") != "completed") return;
+  // Whether the plan asked for a fit is read on the worker (parsing is not the engine's job).
+  if (!enqueue(event.run_id, std::nullopt))
+    spdlog::warn("run {}: the fitter's queue is full; fit it with 'gonioctl fit {}'", event.run_id, event.run_id);
+}
+
+void Fitter::worker() {
+  for (;;) {
+    Job job;
+    {
+      std::unique_lock lock(mutex_);
+      changed_.wait(lock, [&] { return stopping_ || !queue_.empty(); });
+      if (stopping_) return;
+      job = std::move(queue_.front());
+      queue_.pop_front();
+    }
+    Outcome outcome;
+    if (job.request) {
+      outcome = run_fit(job.run_id, *job.request, "requested through the API");
+    } else {
+      run_plan_fits(job);
+      outcome.status = Outcome::Status::done;
+    }
+    {
+      std::lock_guard lock(mutex_);
+      finished_[job.id] = std::move(outcome);
+      while (finished_.size() > kKeptOutcomes) finished_.erase(finished_.begin());
+    }
+    changed_.notify_all();
+  }
+}
+
+void Fitter::run_plan_fits(const Job& job) {
+  const auto run = store_.run(job.run_id);
+  if (!run) return;
+  daemon::Plan plan;
+  try {
+    const protocol::Rig rig = protocol::parse_rig(run->rig_toml, "run " + std::to_string(job.run_id) + " rig snapshot");
+    plan = daemon::parse_plan(run->plan_toml, run->plan_name + ".toml", rig);
+  } catch (const std::exception& e) {
+    emit(job.run_id, std::string("fit failed: the stored plan or rig no longer parses: ") + e.what(),
+         json{{"state", "failed"}, {"origin", "plan"}, {"reason", e.what()}});
+    return;
+  }
+  if (!plan.fit.requested) return;
+  for (const json& request : fit_requests_for_plan(plan.fit, plan.incidences))
+    run_fit(job.run_id, request, "the plan's [fit]");
+}
+
+Fitter::Outcome Fitter::run_fit(std::int64_t run_id, const json& request, const std::string& origin) {
+  const std::string source = origin == "the plan's [fit]" ? "plan" : "api";
+  emit(run_id, "fit started (" + origin + ")", json{{"state", "started"}, {"origin", source}, {"request", request}});
+  Outcome out;
+  const auto started = std::chrono::steady_clock::now();
+  try {
+    const daemon::StoredFit fit = daemon::fit_stored_run(store_, run_id, request, software_version_);
+    out.status = Outcome::Status::done;
+    out.record = fit.record;
+    const json result = json::parse(fit.record.result_json, nullptr, false);
+    json data = best_of(result.is_object() ? result.value("report", json::object()) : json::object());
+    data["state"] = "done";
+    data["origin"] = source;
+    data["fit_id"] = fit.record.id;
+    data["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
+    std::string message = "fit " + std::to_string(fit.record.id) + " done";
+    if (data["best"].is_string()) {
+      char alpha[64];
+      std::snprintf(alpha, sizeof alpha, "%.4g +- %.2g", data.value("alpha", 0.0), data.value("alpha_sigma", 0.0));
+      message += ": best " + data["best"].get<std::string>() + ", alpha " + alpha;
+    } else {
+      message += ": no model converged (see the stored report)";
+    }
+    emit(run_id, message, data);
+  } catch (const std::out_of_range& e) {
+    out.status = Outcome::Status::not_found;
+    out.error = e.what();
+  } catch (const std::invalid_argument& e) {
+    out.status = Outcome::Status::bad_request;
+    out.error = e.what();
+  } catch (const std::exception& e) {
+    out.status = Outcome::Status::failed;
+    out.error = std::string("the fit failed: ") + e.what() + " (goniod keeps running; see its log)";
+  }
+  if (out.status != Outcome::Status::done)
+    emit(run_id, "fit failed: " + out.error, json{{"state", "failed"}, {"origin", source}, {"reason", out.error}});
+  return out;
+}
+
+void Fitter::emit(std::int64_t run_id, const std::string& message, const json& data) {
+  daemon::EventRecord e;
+  e.run_id = run_id;
+  e.kind = "fit";
+  e.message = message;
+  e.data_json = data.dump();
+  e.at = utc_now();
+  try {
+    e.id = store_.append_event(e);
+  } catch (const daemon::StoreError&) {
+    // A full disk must not hide the event from live subscribers (as the engine does).
+  }
+  if (publish_) publish_(e);
+}
+
+}  // namespace gonio::goniod

@@ -13,3 +13,11 @@ endforeach()
 if(TARGET integration_test_files_e2e)
   target_link_libraries(integration_test_files_e2e PRIVATE gonio_daemon_common SQLite::SQLite3)
 endif()
+# Additive: the API security test speaks HTTP with its own headers and reads the database read-only.
+if(TARGET integration_test_api_auth)
+  target_link_libraries(integration_test_api_auth PRIVATE PkgConfig::HTTPLIB SQLite::SQLite3)
+endif()
+# Additive: the fit-on-completion test reads the live event stream.
+if(TARGET integration_test_fit_on_completion)
+  target_link_libraries(integration_test_fit_on_completion PRIVATE PkgConfig::HTTPLIB)
+endif()

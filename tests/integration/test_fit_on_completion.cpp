@@ -1,0 +1,123 @@
+// Issue 6, "driven by goniod": a plan with a [fit] table is fitted by goniod's fitter when its run
+// completes. The stored fit carries the plan's settings (models, incidence, point model), the
+// live event stream shows "fit" events (started, then done with the best model and its alpha,
+// matching the stored report), and a plan without [fit] gets no fit.
+#include <gtest/gtest.h>
+#include <httplib.h>
+
+#include <string>
+#include <vector>
+
+#include "e2e.hpp"
+
+namespace gonio::test {
+namespace {
+
+using nlohmann::json;
+
+// Reads /v1/events?after=0 (Server-Sent Events) until an event of `kind` for `run` whose
+// data.state is `state` arrives; returns every event of that kind for the run seen by then.
+std::vector<json> stream_until(const SimulatedRig& rig, std::int64_t run, const std::string& kind,
+                               const std::string& state) {
+  httplib::Client client(rig.url());
+  client.set_read_timeout(60);  // a keep-alive comment comes every second while nothing happens
+  std::string buffer;
+  std::vector<json> seen;
+  bool found = false;
+  client.Get("/v1/events?after=0", [&](const char* data, size_t length) {
+    buffer.append(data, length);
+    size_t end;
+    while ((end = buffer.find("\n\n")) != std::string::npos) {
+      const std::string frame = buffer.substr(0, end);
+      buffer.erase(0, end + 2);
+      const size_t at = frame.find("data: ");
+      if (at == std::string::npos) continue;
+      const json e = json::parse(frame.substr(at + 6), nullptr, false);
+      if (e.is_discarded() || e.value("kind", "") != kind || e.value("run_id", 0) != run) continue;
+      seen.push_back(e);
+      if (e["data"].value("state", "") == state) found = true;
+    }
+    return !found;  // false ends the stream
+  });
+  EXPECT_TRUE(found) << "no '" << kind << "' event with state " << state << " for run " << run;
+  return seen;
+}
+
+TEST(FitOnCompletion, APlanWithAFitTableIsFittedWhenItsRunCompletes) {
+  SimulatedRig rig;
+  const std::string plain = plan_text("quick-normal.toml");
+  // First a run without [fit]: the fitter is one queue, so once the second run's fit is done
+  // this run's completion has long been handled.
+  const std::int64_t without = submit(rig, plain, "quick-normal.toml");
+  ASSERT_GT(without, 0);
+  rig.wait_for_run_state(without, {"completed"}, 60);
+
+  const std::string with_fit = plain + "\n[fit]\nmodels = [\"ggx\", \"beckmann\"]\nincidence = [0.0]\npoint_model = true\n";
+  const std::int64_t run = submit(rig, with_fit, "quick-normal-fit.toml");
+  ASSERT_GT(run, 0);
+  rig.wait_for_run_state(run, {"completed", "failed", "suspended"}, 60);
+  ASSERT_EQ(rig.get("/v1/runs/" + std::to_string(run)).second.value("state", ""), "completed");
+
+  const auto events = stream_until(rig, run, "fit", "done");
+  ASSERT_GE(events.size(), 2u);
+  EXPECT_EQ(events.front()["data"].value("state", ""), "started") << events.front().dump();
+  EXPECT_EQ(events.front()["data"].value("origin", ""), "plan") << events.front().dump();
+  const json done = events.back();
+  EXPECT_EQ(done["data"].value("origin", ""), "plan") << done.dump();
+
+  auto [st, fits] = rig.get("/v1/runs/" + std::to_string(run) + "/fits");
+  ASSERT_EQ(st, 200) << fits.dump();
+  ASSERT_EQ(fits.at("fits").size(), 1u) << fits.dump();
+  const json fit = fits["fits"][0];
+  EXPECT_EQ(done["data"].value("fit_id", 0), fit.value("id", -1)) << done.dump();
+  // The plan's settings, stored with the fit.
+  const json& settings = fit.at("settings");
+  EXPECT_EQ(settings.at("models"), json({"ggx", "beckmann"})) << settings.dump();
+  EXPECT_EQ(settings.value("aperture", ""), "point") << settings.dump();
+  EXPECT_EQ(settings.value("selection", ""), "incidence") << settings.dump();
+  EXPECT_DOUBLE_EQ(settings.value("incidence", -1.0), 0.0) << settings.dump();
+  // The event names the stored report's best model and its alpha.
+  const json& report = fit.at("report");
+  ASSERT_TRUE(report.at("best").is_string()) << report.dump();
+  EXPECT_EQ(done["data"].value("best", ""), report["best"].get<std::string>()) << done.dump();
+  double alpha = 0;
+  for (const auto& f : report.at("fits"))
+    if (f.value("model", "") == report["best"].get<std::string>()) alpha = f.value("alpha", 0.0);
+  EXPECT_DOUBLE_EQ(done["data"].value("alpha", -1.0), alpha) << done.dump();
+  EXPECT_NE(done.value("message", "").find(report["best"].get<std::string>()), std::string::npos) << done.dump();
+  // gonio-sim's ground glass is GGX 0.394: the point-value fit lands near it (it is biased by the
+  // aperture, so loosely).
+  EXPECT_NEAR(alpha, rig.options().alpha, 0.2 * rig.options().alpha) << report.dump();
+  // The event is also in the run's stored history.
+  bool stored = false;
+  auto [st_e, history] = rig.get("/v1/runs/" + std::to_string(run) + "/events");
+  for (const auto& e : history.at("events")) stored = stored || (e.value("kind", "") == "fit" && e["data"].value("state", "") == "done");
+  EXPECT_TRUE(stored) << "the fit event was not stored with the run";
+  // No [fit]: no fit.
+  EXPECT_TRUE(rig.get("/v1/runs/" + std::to_string(without) + "/fits").second.at("fits").empty());
+  std::printf("run %lld fitted on completion: best %s, alpha %.4f (truth %.3f)\n", static_cast<long long>(run),
+              report["best"].get<std::string>().c_str(), alpha, rig.options().alpha);
+}
+
+// POST /v1/runs/{id}/fits runs on the fitter too; its answer is still the stored fit (201), and
+// a fit that cannot run (no samples) or bad settings answer 400 with the reason.
+TEST(FitOnCompletion, RequestedFitsRunOnTheFitterAndAnswerTheStoredFit) {
+  SimulatedRig rig;
+  const std::int64_t run = submit(rig, plan_text("quick-normal.toml"), "quick-normal.toml");
+  ASSERT_GT(run, 0);
+  rig.wait_for_run_state(run, {"completed"}, 60);
+  const std::string fits = "/v1/runs/" + std::to_string(run) + "/fits";
+  auto [bad_st, bad] = rig.post(fits, {{"models", {"gxx"}}});
+  EXPECT_EQ(bad_st, 400) << bad.dump();
+  auto [st, fit] = rig.post(fits, {{"models", {"ggx"}}, {"aperture", "point"}});
+  ASSERT_EQ(st, 201) << fit.dump();
+  EXPECT_EQ(fit.at("settings").at("models"), json({"ggx"}));
+  auto [list_st, list] = rig.get(fits);
+  ASSERT_EQ(list.at("fits").size(), 1u);
+  EXPECT_EQ(list["fits"][0].value("id", 0), fit.value("id", -1));
+  const auto events = stream_until(rig, run, "fit", "done");
+  EXPECT_EQ(events.back()["data"].value("origin", ""), "api") << events.back().dump();
+}
+
+}  // namespace
+}  // namespace gonio::test

@@ -348,6 +348,10 @@ int run_plan(const PlanCommandOptions& o) {
          << "\n# noise: " << fmt("%.4g", 100.0 * design.noise.relative) << " % relative, floor "
          << fmt("%.4g", design.noise.floor) << " /sr; fitted incidences (deg): "
          << number_list(fit_incidences(plan), true) << "\n";
+  if (!(design.noise.floor > 0.0))
+    report << "# note: no --noise-floor: every point counts as measured, also far in the tails where the detector "
+              "reads noise; for narrow lobes give the floor (NEP / (P_i Omega_d), 1/sr), or the prediction is "
+              "optimistic\n";
   report << "# given plan " << o.plan_file << ": " << describe(given) << "\n";
   report << "# search: outgoing step " << number_list(kStepLadder, false)
          << " deg, refinement off or any smaller step; " << candidates.size() << " plans, shortest rig time wins\n";

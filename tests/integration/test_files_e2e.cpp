@@ -226,10 +226,13 @@ TEST_F(FilesEndToEnd, ZemaxCellsAreTheDatabaseValuesAndTheTisAgreesWithTheModel)
                        return std::abs(a - radial) < std::abs(b - radial);
                      }) - table.radials.begin();
       ASSERT_NEAR(table.radials[static_cast<std::size_t>(k)], radial, 1e-6);
-      EXPECT_EQ(table.values[i][row][static_cast<std::size_t>(k)], s.bsdf) << s.theta_i << " " << s.theta_o;
+      // Readings below the dark level (noise past the lobe) are written as 0.
+      EXPECT_EQ(table.values[i][row][static_cast<std::size_t>(k)], std::max(s.bsdf, 0.0)) << s.theta_i << " " << s.theta_o;
       ++checked;
     }
     EXPECT_EQ(table.tis[i], gd::zemax_tis(table, i));
+    for (const auto& cells : table.values[i])
+      for (const double v : cells) EXPECT_GE(v, 0.0);
   }
   std::size_t unmasked = 0;
   for (const auto& s : *db_) unmasked += !s.masked;

@@ -282,7 +282,8 @@ ZemaxTable zemax_table(const std::vector<ExportSample>& samples, const std::stri
       continue;
     }
     if (theta_i < 0) theta_i = -theta_i, theta_o = -theta_o;  // the mirror image
-    by_incidence[theta_i].points.emplace_back(tidy(theta_o), s.bsdf);
+    // A reading below the dark level (noise past the lobe) is no negative scatter: 0 in the table.
+    by_incidence[theta_i].points.emplace_back(tidy(theta_o), std::max(s.bsdf, 0.0));
   }
   if (by_incidence.empty())
     throw std::invalid_argument("the run has no unmasked in-plane " + side + " sample to export");

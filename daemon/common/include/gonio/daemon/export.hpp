@@ -66,7 +66,8 @@ CsvFile parse_csv(std::string_view text);
 // the azimuth of that offset between the two in-plane values at the same |beta - beta0|. At normal
 // incidence this is the exact rotational symmetry of an isotropic sample; at oblique incidence it
 // is an approximation (measured against the GGX albedo in tests/daemon/test_export.cpp).
-// Masked and out-of-plane samples are left out (the CSV has them).
+// Masked and out-of-plane samples are left out (the CSV has them); readings below zero (noise
+// around the dark level) are written as 0.
 struct ZemaxTable {
   std::string symmetry = "PlaneSymmetrical";
   std::string scatter_type = "BTDF";     // BTDF | BRDF

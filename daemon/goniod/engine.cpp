@@ -90,10 +90,13 @@ double Engine::rig_now() const {
   return wall.count() * options_.time_scale;
 }
 
-void Engine::check_interrupt() {
+bool Engine::interrupt_pending() const {
   std::lock_guard lock(mutex_);
-  if (shutdown_ || estop_ || (command_ != Command::none && command_run_ == status_.run_id))
-    throw Interrupted{};
+  return shutdown_ || estop_ || (command_ != Command::none && command_run_ == status_.run_id);
+}
+
+void Engine::check_interrupt() {
+  if (interrupt_pending()) throw Interrupted{};
 }
 
 void Engine::rig_sleep(double rig_seconds) {
@@ -191,10 +194,24 @@ std::string Engine::pause(std::int64_t run_id) {
 std::string Engine::resume(std::int64_t run_id) {
   const auto run = store_.run(run_id);
   if (!run) return "no run " + std::to_string(run_id);
-  if (run->state != RunState::paused && run->state != RunState::suspended)
+  bool held = false;
+  {
+    std::lock_guard lock(mutex_);
+    held = held_.count(run_id) > 0;
+  }
+  if (!held && run->state != RunState::paused && run->state != RunState::suspended)
     return "run " + std::to_string(run_id) + " is " + daemon::to_string(run->state) +
            ": only a paused or suspended run can be resumed";
-  store_.set_state(run_id, RunState::running, "");
+  try {
+    store_.set_state(run_id, RunState::running, "");
+  } catch (const daemon::StoreError& e) {
+    return std::string("cannot write to the database: ") + e.what() +
+           " - free disk space or fix the database, then resume again";
+  }
+  {
+    std::lock_guard lock(mutex_);
+    held_.erase(run_id);
+  }
   event(run_id, "command", "resume", json{{"state", "running"}}.dump());
   {
     std::lock_guard lock(mutex_);
@@ -242,8 +259,25 @@ void Engine::emergency_stop() {
                                  " - check the controllers and stop them by hand");
 }
 
+void Engine::hold(std::int64_t run_id, const std::string& reason) {
+  std::lock_guard lock(mutex_);
+  held_[run_id] = reason;
+  status_.run_id = run_id;
+  status_.state = "suspended";
+  status_.reason = reason;
+}
+
 void Engine::suspend(std::int64_t run_id, RunState state, const std::string& reason) {
-  store_.set_state(run_id, state, reason);
+  try {
+    store_.set_state(run_id, state, reason);
+  } catch (const daemon::StoreError& e) {
+    // The database cannot take the state either (disk full): hold the run in memory so it is not
+    // picked again, and say so; resume writes the state once the database can be written.
+    hold(run_id, reason + " (the database could not record this: " + e.what() +
+                     " - free disk space or fix the database, then resume)");
+    event(run_id, "state", "suspended: " + reason, json{{"state", "suspended"}, {"reason", reason}}.dump());
+    return;
+  }
   set_status([&](EngineStatus& s) {
     s.state = daemon::to_string(state);
     s.reason = reason;
@@ -261,27 +295,48 @@ void Engine::worker() {
       if (shutdown_) return;
     }
     bool blocked = false;
-    for (const daemon::RunRecord& r : store_.runs()) {
-      if (r.state == RunState::running) {
-        next = r.id;
-        break;
-      }
-      if (r.state == RunState::paused || r.state == RunState::suspended) blocked = true;
+    std::map<std::int64_t, std::string> held;
+    {
+      std::lock_guard lock(mutex_);
+      held = held_;
     }
-    if (!next && !blocked) {
-      for (const daemon::RunRecord& r : store_.runs())
-        if (r.state == RunState::queued) {
+    try {
+      for (const daemon::RunRecord& r : store_.runs()) {
+        if (held.count(r.id)) {
+          blocked = true;
+          continue;
+        }
+        if (r.state == RunState::running) {
           next = r.id;
           break;
         }
+        if (r.state == RunState::paused || r.state == RunState::suspended) blocked = true;
+      }
+      if (!next && !blocked) {
+        for (const daemon::RunRecord& r : store_.runs())
+          if (r.state == RunState::queued) {
+            next = r.id;
+            break;
+          }
+      }
+    } catch (const std::exception& e) {
+      event(0, "fault", std::string("cannot read the runs from the database: ") + e.what());
     }
     if (!next) {
       std::unique_lock lock(mutex_);
-      status_.state = "idle";
+      if (held_.empty()) status_.state = "idle";
       wake_.wait_for(lock, std::chrono::milliseconds(200));
       continue;
     }
-    run_one(*next);
+    try {
+      run_one(*next);
+    } catch (const std::exception& e) {
+      // Whatever escaped the run (a store write outside a point, say) holds the run, never the
+      // daemon: goniod keeps serving and says why.
+      hold(*next, std::string("stopped by an unexpected error: ") + e.what() +
+                      " - fix the cause (goniod's log has the details), then resume");
+      event(*next, "state", "suspended", json{{"state", "suspended"}}.dump());
+    }
   }
 }
 
@@ -419,12 +474,16 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   return gd::ok_status();
 }
 
-gd::Status Engine::move_axes(const ga::AxisAngles& target, double& position_error,
-                             std::string& readback_json) {
+gd::Status Engine::start_move(const ga::AxisAngles& target) {
   for (size_t k = 0; k < hardware_.axis_count(); ++k) {
     const double angle = daemon::axis_angle(target, hardware_.axis_config(k).role);
     if (auto st = hardware_.axis(k).move_to(angle); !st) return st;
   }
+  return gd::ok_status();
+}
+
+gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& position_error,
+                                    std::string& readback_json) {
   const double deadline = rig_now() + options_.move_timeout;
   while (true) {
     bool done = true;
@@ -485,7 +544,7 @@ void Engine::run_one(std::int64_t run_id) {
     event(run_id, "state", "running", json{{"state", "running"}}.dump());
   }
   const auto points = store_.planned_points(run_id);
-  const double started = rig_now();
+  const double started_at = rig_now();
   {
     std::lock_guard lock(mutex_);
     command_ = Command::none;
@@ -521,7 +580,22 @@ void Engine::run_one(std::int64_t run_id) {
       return;
     }
     bool retaken = resumed;
-    for (std::int64_t idx = run->cursor; idx < static_cast<std::int64_t>(points.size()); ++idx) {
+    // The reference and the dark are taken together, whenever either's count comes due.
+    int reference_every = 0;
+    for (int n : {plan.reference_every, plan.dark_every})
+      if (n > 0) reference_every = reference_every == 0 ? n : std::min(reference_every, n);
+    double settle = 0, window = 0;
+    for (const auto& a : rig_.axes) {
+      settle = std::max(settle, a.settle);
+      window = std::max(window, a.in_position_window);
+    }
+    const auto total = static_cast<std::int64_t>(points.size());
+    // The point whose move was started while the previous point was being stored, and the link
+    // trouble count when it started.
+    std::int64_t moving_to = -1;
+    std::uint64_t moving_trouble = 0;
+    std::int64_t failed_early = -1;  // the point whose early start failed: a retry of that point
+    for (std::int64_t idx = run->cursor; idx < total; ++idx) {
       check_interrupt();
       const daemon::PlannedPoint& p = points[static_cast<size_t>(idx)];
       daemon::SampleRecord s;
@@ -536,7 +610,7 @@ void Engine::run_one(std::int64_t run_id) {
         store_.commit_sample(s, idx + 1);
         continue;
       }
-      if (plan.reference_every > 0 && refs_.measured_since >= plan.reference_every) {
+      if (reference_every > 0 && refs_.measured_since >= reference_every) {
         if (auto st = measure_references(run_id, plan); !st) {
           suspend(run_id, RunState::suspended, st.error().describe());
           return;
@@ -550,11 +624,16 @@ void Engine::run_one(std::int64_t run_id) {
       double position_error = 0;
       std::string readback;
       int retries = 0;
+      bool started = moving_to == idx;
+      const std::uint64_t trouble_before = started ? moving_trouble : hardware_.link_trouble();
+      if (failed_early == idx) retries = 1;
+      moving_to = -1;
+      failed_early = -1;
       while (true) {
-        gd::Status st = move_axes(target, position_error, readback);
+        gd::Status st = started ? gd::ok_status() : start_move(target);
+        started = false;
+        if (st) st = wait_in_position(target, position_error, readback);
         if (st) {
-          double settle = 0;
-          for (const auto& a : rig_.axes) settle = std::max(settle, a.settle);
           rig_sleep(settle);
           auto r = read_detector(hardware_.detector(), plan.repeats, false, rig_.detector, range);
           if (r) {
@@ -580,6 +659,21 @@ void Engine::run_one(std::int64_t run_id) {
           set_status([](EngineStatus& x) { x.state = "running"; });
         }
       }
+      // Faults the Modbus link absorbed by its own retries or a reconnect during this point.
+      const std::uint64_t link_retries = hardware_.link_trouble() - trouble_before;
+
+      // Start the next measured point's move now: this point's reduction, commit (a disk sync)
+      // and events then run while the axes travel. Not when a reference is due first (it is
+      // measured before that move) or a command is waiting.
+      std::int64_t next = idx + 1;
+      while (next < total && points[static_cast<size_t>(next)].masked) ++next;
+      const bool reference_due = reference_every > 0 && refs_.measured_since + 1 >= reference_every;
+      if (next < total && !reference_due && !interrupt_pending()) {
+        moving_trouble = hardware_.link_trouble();
+        if (start_move(axes_from_json(points[static_cast<size_t>(next)].axes_json))) moving_to = next;
+        else failed_early = next;  // started again, as any retry, when the loop gets there
+      }
+
       reading.dark = refs_.dark * reading.gain;
       reading.dark_repeats = static_cast<unsigned>(refs_.dark_repeats);
       reading.dark_spread = refs_.dark_spread * reading.gain;
@@ -613,38 +707,44 @@ void Engine::run_one(std::int64_t run_id) {
       s.bsdf_sigma = r.u_bsdf;
       s.cos_corrected = r.cc_bsdf;
       s.readback_json = readback;
-      s.retries = retries;
+      s.retries = retries + static_cast<int>(std::min<std::uint64_t>(link_retries, 1000));
       s.position_error = ga::rad_to_deg(position_error);
       if (r.flags & ga::reduction_flag::overload) s.flags |= daemon::kFlagOverload;
       if (r.flags & ga::reduction_flag::below_noise_floor) s.flags |= daemon::kFlagBelowFloor;
-      if (retries > 0) s.flags |= daemon::kFlagFaulted;
+      if (s.retries > 0) s.flags |= daemon::kFlagFaulted;
       if (retaken) s.flags |= daemon::kFlagRetaken;
       retaken = false;
-      double window = 0;
-      for (const auto& a : rig_.axes) window = std::max(window, a.in_position_window);
       if (position_error > window) s.flags |= daemon::kFlagPositionError;
-      store_.commit_sample(s, idx + 1);
+
+      const double spent = rig_now() - started_at;
+      const std::int64_t done = idx + 1;
+      const double per_point = spent / static_cast<double>(done - run->cursor);
+      const double left = per_point * static_cast<double>(total - done);
+      daemon::EventRecord stored;
+      stored.run_id = run_id;
+      stored.kind = "point";
+      stored.message = "point " + std::to_string(idx) + " stored";
+      stored.data_json = json{{"point", idx}, {"done", done}, {"total", total}, {"bsdf", r.bsdf},
+                              {"sigma", r.u_bsdf}, {"flags", s.flags}, {"retries", s.retries},
+                              {"rig_time", spent}, {"estimated_left", left}}
+                             .dump();
+      stored.at = utc_now();
+      // The sample, the cursor and the point's event: one transaction, one disk sync.
+      stored.id = store_.commit_sample(s, done, &stored);
       ++refs_.measured_since;
-      const double spent = rig_now() - started;
       set_status([&](EngineStatus& x) {
-        x.points_done = idx + 1;
+        x.points_done = done;
         x.last_point = idx;
         x.last_bsdf = r.bsdf;
         x.rig_time = spent;
-        const double per_point = spent / static_cast<double>(idx + 1 - run->cursor);
-        x.estimated_left = per_point * static_cast<double>(points.size() - static_cast<size_t>(idx) - 1);
+        x.estimated_left = left;
       });
-      const EngineStatus now = status();
-      event(run_id, "point", "point " + std::to_string(idx) + " stored",
-            json{{"point", idx}, {"done", now.points_done}, {"total", now.points_total},
-                 {"bsdf", r.bsdf}, {"sigma", r.u_bsdf}, {"flags", s.flags},
-                 {"rig_time", now.rig_time}, {"estimated_left", now.estimated_left}}
-                .dump());
+      if (events_) events_(stored);
     }
     store_.set_state(run_id, RunState::completed, "");
     set_status([](EngineStatus& x) { x.state = "idle"; x.estimated_left = 0; });
     event(run_id, "state", "completed",
-          json{{"state", "completed"}, {"rig_time", rig_now() - started}}.dump());
+          json{{"state", "completed"}, {"rig_time", rig_now() - started_at}}.dump());
   } catch (const Interrupted&) {
     Command command;
     bool stopping;

@@ -8,6 +8,7 @@
 #include <condition_variable>
 #include <cstdint>
 #include <functional>
+#include <map>
 #include <mutex>
 #include <optional>
 #include <string>
@@ -90,8 +91,15 @@ class Engine {
   void check_interrupt();               // throws Interrupted
 
   drivers::Status prepare_hardware(std::int64_t run_id);
-  drivers::Status move_axes(const analysis::AxisAngles& target, double& position_error,
-                            std::string& readback_json);
+  // A move is started (every axis commanded) and then waited for, so the previous point's commit
+  // can run while the axes travel to the next one.
+  drivers::Status start_move(const analysis::AxisAngles& target);
+  drivers::Status wait_in_position(const analysis::AxisAngles& target, double& position_error,
+                                   std::string& readback_json);
+  bool interrupt_pending() const;  // check_interrupt without the throw
+  // Suspends in memory when the store cannot take the state (disk full): the run is held until
+  // resumed, and the reason says the database could not be written.
+  void hold(std::int64_t run_id, const std::string& reason);
   // Mean, spread and range of `repeats` readings on one range (a range change restarts them).
   drivers::Result<analysis::Reading> read_detector(drivers::Detector& d, int repeats, bool dark,
                                                    const protocol::DetectorConfig& config,
@@ -126,6 +134,7 @@ class Engine {
   std::atomic<bool> estop_{false};
   bool connected_ = false;
   bool homed_ = false;  // since start, the last controller fault or emergency stop
+  std::map<std::int64_t, std::string> held_;  // runs suspended in memory only (store unwritable)
   std::thread thread_;
 };
 

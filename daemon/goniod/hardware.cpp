@@ -179,6 +179,16 @@ std::string Hardware::describe_axis(size_t k) const {
   return c.name + " (unit " + std::to_string(c.unit) + ", " + c.endpoint + ")";
 }
 
+std::uint64_t Hardware::link_trouble() const {
+  std::uint64_t total = 0;
+  for (const auto& link : links_) {
+    if (!link) continue;
+    const auto stats = link->stats();
+    total += stats.retries + stats.reconnects + stats.failures;
+  }
+  return total;
+}
+
 std::string Hardware::link_stats() const {
   std::string out;
   for (const auto& link : links_)

@@ -3,6 +3,7 @@
 // trusted until the axis is homed (or, with an absolute encoder, reports itself homed).
 #pragma once
 
+#include <cstdint>
 #include <memory>
 #include <string>
 #include <vector>
@@ -44,6 +45,9 @@ class Hardware {
   // "sample (unit 1, tcp 127.0.0.1:15020)": for messages.
   std::string describe_axis(std::size_t k) const;
   std::string link_stats() const;
+  // Retries, reconnects and failures of every Modbus link so far: a point during which this
+  // grows was measured through a fault the link absorbed, and is flagged.
+  std::uint64_t link_trouble() const;
 
  private:
   const protocol::Rig& rig_;

@@ -236,6 +236,7 @@ nlohmann::json RigSim::final_json() const {
   j["modbus"] = {{"requests", stats.requests}, {"replies", stats.replies}, {"exceptions", stats.exceptions},
                  {"faults", stats.faults}, {"connections", stats.connections}};
   j["detector_queries"] = detector_->queries();
+  j["detector_last_reply"] = detector_->last_reply_rig_time();
   if (monitor_) j["monitor_queries"] = monitor_->queries();
   return j;
 }

@@ -104,6 +104,22 @@ TEST_F(StoreTest, DuplicateSampleIsRefusedAndChangesNothing) {
   EXPECT_EQ(store.samples(id).size(), 1u);
 }
 
+// The point's progress event commits with its sample: both or neither.
+TEST_F(StoreTest, SampleAndItsEventCommitTogether) {
+  gd::Store store(path_);
+  const auto id = store.create_run(plan(3));
+  const gd::EventRecord stored{0, id, "", "point", "point 0 stored", R"({"point":0})"};
+  const std::int64_t event_id = store.commit_sample(sample(id, 0), 1, &stored);
+  EXPECT_GT(event_id, 0);
+  ASSERT_EQ(store.events(id).size(), 1u);
+  EXPECT_EQ(store.events(id).at(0).id, event_id);
+  EXPECT_EQ(store.events(id).at(0).message, "point 0 stored");
+  const gd::EventRecord again{0, id, "", "point", "point 0 stored again", "{}"};
+  EXPECT_THROW(store.commit_sample(sample(id, 0), 2, &again), gd::StoreError);
+  EXPECT_EQ(store.events(id).size(), 1u);  // the refused sample took its event with it
+  EXPECT_EQ(store.commit_sample(sample(id, 1), 2), 0);
+}
+
 TEST_F(StoreTest, SampleForAnUnplannedPointIsRefused) {
   gd::Store store(path_);
   const auto id = store.create_run(plan(2));

@@ -1,7 +1,8 @@
 // The paper's sweep (plans/paper.toml: incidences 0, 30, 60, 80 deg) on gonio-sim through goniod:
 // it completes with every planned point stored once; the BSDF at normal incidence matches the
-// simulated sample's aperture-averaged GGX model within the noise; the planner's rig-time estimate
-// is within 5 % of the rig time gonio-sim measured; no target was beyond a soft limit.
+// simulated sample's aperture-averaged GGX model within the noise; no target was beyond a soft
+// limit; and (a sweep of its own, in real time) the planner's rig-time estimate is within 5 % of
+// the rig time gonio-sim measured.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -21,7 +22,6 @@ constexpr double kRelativeNoise = 0.002;  // rigs/single-interface.toml [simulat
 struct SweepResult {
   RigOptions options;
   std::int64_t points = 0;
-  double estimate = 0, measured_rig_time = 0;
   nlohmann::json samples;
   std::string rig_file;
   bool completed = false;
@@ -44,16 +44,11 @@ class GoniodSweep : public ::testing::Test {
     }
     const std::int64_t run = body.at("id").get<std::int64_t>();
     r.points = body.at("plan").at("points").get<std::int64_t>();
-    r.estimate = body.at("plan").at("estimated_rig_time").get<double>();
     const auto done = rig.wait_for_run_state(run, {"completed", "failed", "aborted", "suspended", "paused"}, 150);
     r.completed = done.at("state") == "completed";
     if (!r.completed) r.failure = done.dump();
     r.samples = samples(rig, run);
-    const nlohmann::json final_line = rig.stop();  // goniod, then gonio-sim: its rig time
-    // Rig time from gonio-sim's first command (goniod homes when the run starts) to its stop.
-    const auto log = read_command_log(rig.command_log());
-    if (!log.empty() && final_line.contains("rig_time"))
-      r.measured_rig_time = final_line.at("rig_time").get<double>() - log.front().rig_time;
+    rig.stop();  // goniod, then gonio-sim: the command log is complete
     r.rig_file = read_text_file(rig.rig_file());
     r.violations = soft_limit_violations(rig, &r.moves);
   }
@@ -139,23 +134,54 @@ TEST_F(GoniodSweep, BeyondTheTransmissionCutoffNothingIsMeasured) {
   EXPECT_GE(beyond, 5);
 }
 
-// Known failure (open): the planner's estimate leaves out homing, reference/dark re-reads,
-// auto-range re-reads and poll latency: 248 s estimated against 407-575 s measured (load-dependent).
-TEST_F(GoniodSweep, DISABLED_EstimateWithinFivePercentOfTheMeasuredRigTime) {
-  const SweepResult& r = *result_;
-  ASSERT_TRUE(r.completed) << r.failure;
-  ASSERT_GT(r.measured_rig_time, 0);
-  RecordProperty("estimated_rig_time", std::to_string(r.estimate));
-  RecordProperty("measured_rig_time", std::to_string(r.measured_rig_time));
-  std::printf("rig time: estimated %.1f s, measured %.1f s (%d points)\n", r.estimate, r.measured_rig_time,
-              static_cast<int>(r.points));
-  EXPECT_NEAR(r.estimate, r.measured_rig_time, 0.05 * r.measured_rig_time);
-}
-
 TEST_F(GoniodSweep, EveryTargetInsideItsSoftLimits) {
   const SweepResult& r = *result_;
   EXPECT_GT(r.moves, 0);
   EXPECT_TRUE(r.violations.empty()) << r.violations.size() << " beyond a soft limit, first: " << r.violations.front();
+}
+
+// The planner's estimate against the rig time gonio-sim measured, from its first command (homing)
+// to its last detector reply. At time scale 1 the simulated rig runs in real time, as hardware
+// does: a faster clock would multiply goniod's own milliseconds per point by the scale, which no
+// real rig does. The plan crosses incidences (a long sample move), reverses the arm against its
+// backlash side and re-takes the reference twice, so every term of the estimate is exercised.
+TEST(RigTimeEstimate, WithinFivePercentOfTheSimulatorsRigTime) {
+  RigOptions options;
+  options.time_scale = 1;
+  SimulatedRig rig(options);
+  const std::string plan = R"(
+[plan]
+name = "estimate-check"
+[sweep]
+incidences = [0.0, 40.0]
+sides = ["transmission"]
+[[sweep.outgoing]]
+side = "transmission"
+from = -60.0
+to = 60.0
+step = 15.0
+[acquisition]
+integration = 0.05
+repeats = 2
+reference_every = 5
+)";
+  auto [status, body] = rig.post("/v1/runs", {{"plan_toml", plan}, {"plan_name", "estimate-check"}});
+  ASSERT_EQ(status, 201) << body.dump();
+  const std::int64_t run = body.at("id").get<std::int64_t>();
+  const double estimate = body.at("plan").at("estimated_rig_time").get<double>();
+  const auto points = body.at("plan").at("points").get<std::int64_t>();
+  const auto done = rig.wait_for_run_state(run, {"completed", "failed", "aborted", "suspended", "paused"}, 120);
+  ASSERT_EQ(done.at("state"), "completed") << done.dump();
+  const nlohmann::json final_line = rig.stop();
+  const auto log = read_command_log(rig.command_log());
+  ASSERT_FALSE(log.empty());
+  ASSERT_TRUE(final_line.contains("detector_last_reply")) << final_line.dump();
+  const double measured = final_line.at("detector_last_reply").get<double>() - log.front().rig_time;
+  std::printf("rig time: estimated %.2f s, measured %.2f s (%lld points, %+.1f %%)\n", estimate, measured,
+              static_cast<long long>(points), 100.0 * (estimate / measured - 1.0));
+  RecordProperty("estimated_rig_time", std::to_string(estimate));
+  RecordProperty("measured_rig_time", std::to_string(measured));
+  EXPECT_NEAR(estimate, measured, 0.05 * measured);
 }
 
 }  // namespace

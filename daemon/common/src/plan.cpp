@@ -336,24 +336,63 @@ double move_time(const gp::Rig& rig, const ga::AxisAngles& from, const ga::AxisA
   return slowest;
 }
 
-SweepEstimate estimate(const Plan& plan, const gp::Rig& rig, const std::vector<SweepPoint>& ordered) {
+namespace {
+
+// One axis's share of a move as goniod drives it: the legs (a take-up leg first when it arrives
+// against its backlash side) and the poll that notices each leg's end, half a period late on
+// average (the take-up's end starts the final leg; the final leg's end ends the move).
+double polled_axis_time(const gp::AxisConfig& axis, double a, double b, double poll) {
+  if (a == b) return 0;
+  const double side = axis.backlash_side == gp::BacklashSide::below ? 1.0 : -1.0;
+  if ((b - a) * side > 0 || axis.backlash == 0)
+    return trapezoid_time(b - a, axis.speed, axis.acceleration) + 0.5 * poll;
+  const double pre = std::clamp(b - side * axis.backlash, axis.soft_limits.min, axis.soft_limits.max);
+  return trapezoid_time(pre - a, axis.speed, axis.acceleration) +
+         trapezoid_time(b - pre, axis.speed, axis.acceleration) + poll;
+}
+
+}  // namespace
+
+SweepEstimate estimate(const Plan& plan, const gp::Rig& rig, const std::vector<SweepPoint>& ordered,
+                       const EstimateOptions& options) {
   SweepEstimate e;
   ga::AxisAngles at{};  // goniod homes every axis before a sweep
   double settle = 0;
   for (const gp::AxisConfig& axis : rig.axes) settle = std::max(settle, axis.settle);
+  const double integration = plan.integration;
+  const double range_settle = rig.detector.range_settle;
   int measured = 0;
   for (const SweepPoint& p : ordered) {
     if (p.masked) continue;
-    e.motion += move_time(rig, at, p.axes);
+    const double pure = move_time(rig, at, p.axes);
+    double polled = 0;
+    for (const gp::AxisConfig& axis : rig.axes)
+      polled = std::max(polled, polled_axis_time(axis, axis_angle(at, axis.role), axis_angle(p.axes, axis.role),
+                                                 options.poll_period));
+    e.motion += pure;
+    e.polling += polled - pure;
     at = p.axes;
     e.settle += settle;
-    e.integration += plan.integration * plan.repeats;
+    e.integration += integration * plan.repeats;
     ++measured;
   }
-  // One reference and one dark at the start, then every N measured points.
-  auto count = [&](int every) { return 1 + (every > 0 ? (measured - 1) / every : 0); };
-  if (measured > 0)
-    e.references = (count(plan.reference_every) + count(plan.dark_every)) * plan.integration * plan.repeats;
+  // References and darks, as goniod takes them together (at the start, then whenever either's
+  // count comes due): the arm detector's dark on range 0 (max(repeats, 5) readings), the
+  // monitor's dark likewise, then the monitor's reading (one auto-range step up from range 0:
+  // a discarded reading and a settle); each range switch settles; the arm detector's next reading
+  // ranges up again from range 0.
+  int every = 0;
+  for (int n : {plan.reference_every, plan.dark_every})
+    if (n > 0) every = every == 0 ? n : std::min(every, n);
+  if (measured > 0) {
+    const int count = 1 + (every > 0 ? (measured - 1) / every : 0);
+    const double darks = std::max(plan.repeats, 5) * integration;
+    const double monitor_settle = rig.monitor ? rig.monitor->instrument.range_settle : 0.0;
+    const double one = range_settle + darks + (rig.monitor ? monitor_settle + darks : 0.0) +
+                       (rig.monitor ? plan.repeats * integration + integration + monitor_settle : 0.0) +
+                       integration + range_settle;
+    e.references = count * one;
+  }
   return e;
 }
 
@@ -367,7 +406,7 @@ std::vector<SweepPoint> nested_loop_order(std::vector<SweepPoint> points) {
   return points;
 }
 
-ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig) {
+ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOptions& estimate_options) {
   const ga::Kinematics kin = kinematics_of(rig);
   ga::InverseOptions inverse;
   inverse.limits = limits_of(rig);
@@ -492,7 +531,7 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig) {
   out.points = order_for_motion(std::move(out.points), rig);
   out.masked = static_cast<int>(std::count_if(out.points.begin(), out.points.end(),
                                               [](const SweepPoint& p) { return p.masked; }));
-  out.estimate = estimate(plan, rig, out.points);
+  out.estimate = estimate(plan, rig, out.points, estimate_options);
   return out;
 }
 

@@ -354,7 +354,8 @@ void Store::set_state(std::int64_t run_id, RunState state, const std::string& re
     throw StoreError("set state of run " + std::to_string(run_id), SQLITE_NOTFOUND, "no such run");
 }
 
-void Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor) {
+std::int64_t Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor,
+                                  const EventRecord* event) {
   std::lock_guard lock(impl_->mutex);
   Impl::Transaction tx(*impl_);
   {
@@ -377,7 +378,16 @@ void Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor) {
     c.bind(1, next_cursor).bind(2, x.run_id);
     c.step("advance run cursor");
   }
+  std::int64_t event_id = 0;
+  if (event) {
+    Impl::Statement e(*impl_, "INSERT INTO events (run_id, kind, message, data_json) VALUES (?,?,?,?)");
+    e.bind(1, event->run_id).bind(2, event->kind).bind(3, event->message);
+    e.bind(4, event->data_json.empty() ? std::string("{}") : event->data_json);
+    e.step("append event");
+    event_id = sqlite3_last_insert_rowid(impl_->db);
+  }
   tx.commit();
+  return event_id;
 }
 
 std::vector<SampleRecord> Store::samples(std::int64_t run_id) const {

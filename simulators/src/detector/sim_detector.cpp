@@ -244,6 +244,7 @@ SimReply SimDetector::respond(const std::string& command_line) {
   }
   bool has_reply = false;
   std::string text = dispatch(command, argument, query, has_reply);
+  if (query) last_reply_ = clock_.now();
   if (!has_reply) return {};
   SimReply reply{SimReply::Action::send, std::move(text), 0.0};
   if (fault && fault->kind == FaultKind::detector_garble) {

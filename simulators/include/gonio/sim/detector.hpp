@@ -71,6 +71,8 @@ class SimDetector {
   // For tests: readings whose integration started while a range change was still settling.
   std::int64_t reads_during_settle() const { return reads_during_settle_.load(); }
   std::int64_t queries() const { return queries_.load(); }
+  // Rig time at which the last query was answered (0 before any): where a sweep's work ended.
+  double last_reply_rig_time() const { return last_reply_.load(); }
   const SimDetectorConfig& config() const { return config_; }
   const VirtualClock& clock() const { return clock_; }
 
@@ -99,6 +101,7 @@ class SimDetector {
   std::vector<std::pair<int, std::string>> errors_;
   std::atomic<std::int64_t> reads_during_settle_{0};
   std::atomic<std::int64_t> queries_{0};
+  std::atomic<double> last_reply_{0.0};
 };
 
 // The detector on TCP (as a serial device server exposes it): one line per command, "\n"

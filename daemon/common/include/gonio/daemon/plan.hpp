@@ -70,12 +70,21 @@ struct SweepPoint {
   std::string mask_reason;
 };
 
+// Rig seconds a sweep takes as goniod runs it. Not counted: auto-range steps of the arm detector
+// between points (they depend on the sample: each costs one discarded reading and the range
+// settle), homing from wherever the axes stood, and goniod's own per-point work (well under a
+// millisecond of wall time per point besides the commit, which overlaps the next move).
 struct SweepEstimate {
   double motion = 0;       // seconds of axis motion (slowest axis per move, backlash legs counted)
+  double polling = 0;      // the in-position polls' lag behind each leg's end
   double settle = 0;       // settle after every move
-  double integration = 0;  // detector integration, repeats and range settles included
-  double references = 0;   // incident-beam references and darks
-  double total() const { return motion + settle + integration + references; }
+  double integration = 0;  // detector integration times repeats
+  double references = 0;   // incident-beam references and darks, their range changes and settles
+  double total() const { return motion + polling + settle + integration + references; }
+};
+
+struct EstimateOptions {
+  double poll_period = 0.01;  // rig seconds between in-position polls (goniod's EngineOptions)
 };
 
 struct ExpandedPlan {
@@ -87,7 +96,8 @@ struct ExpandedPlan {
 
 // Expands, checks and orders. Throws PlanError naming every offending point (unreachable, outside
 // a soft limit, or blocked with blocked = "refuse"); nothing has moved when it throws.
-ExpandedPlan expand_plan(const Plan& plan, const protocol::Rig& rig);
+ExpandedPlan expand_plan(const Plan& plan, const protocol::Rig& rig,
+                         const EstimateOptions& estimate_options = {});
 
 // Seconds a move of `distance` takes on a trapezoidal (or triangular) velocity profile.
 double trapezoid_time(double distance, double speed, double acceleration);
@@ -105,6 +115,6 @@ std::vector<SweepPoint> order_for_motion(std::vector<SweepPoint> points, const p
 // comparison in the benchmarks.
 std::vector<SweepPoint> nested_loop_order(std::vector<SweepPoint> points);
 SweepEstimate estimate(const Plan& plan, const protocol::Rig& rig,
-                       const std::vector<SweepPoint>& ordered);
+                       const std::vector<SweepPoint>& ordered, const EstimateOptions& options = {});
 
 }  // namespace gonio::daemon

@@ -144,7 +144,10 @@ class Store {
 
   // Stores a sample and advances the run's cursor past it, atomically. A second sample for the
   // same point throws StoreError with duplicate() true and changes nothing.
-  void commit_sample(const SampleRecord& sample, std::int64_t next_cursor);
+  // With `event`, the event is appended in the same transaction (one disk sync per point) and
+  // its id returned; else 0.
+  std::int64_t commit_sample(const SampleRecord& sample, std::int64_t next_cursor,
+                             const EventRecord* event = nullptr);
   std::vector<SampleRecord> samples(std::int64_t run_id) const;
 
   std::int64_t add_reference(const ReferenceRecord& reference);

@@ -99,6 +99,7 @@ struct Measured {
   double homing = 0;        // rig seconds from the run's start to the first reference event
   double per_point_excess = 0;  // rig seconds per measured point beyond the model's move+settle+integration
   double references = 0;    // rig seconds spent on re-measured references (after the first)
+  int range_steps = 0;      // detector range changes between consecutive stored points
   int points = 0;
 };
 
@@ -173,6 +174,18 @@ Measured run_on_sim(const Sweep& sweep, double time_scale) {
       previous = point_rig_time[k];
     }
     m.per_point_excess = counted > 0 ? excess / counted : 0;
+    // Auto-range steps: each restarts the reading (one integration lost) and waits the range settle.
+    auto [sstatus, stored] = rig.get("/v1/runs/" + std::to_string(run) + "/samples");
+    if (sstatus == 200) {
+      std::map<std::int64_t, int> range_by_point;
+      for (const auto& x : stored.at("samples"))
+        if (!x.at("masked").get<bool>()) range_by_point[x.at("point").get<std::int64_t>()] = x.at("range").get<int>();
+      int last = -1;
+      for (const auto& [point, range] : range_by_point) {
+        if (last >= 0) m.range_steps += std::abs(range - last);
+        last = range;
+      }
+    }
     m.points = static_cast<int>(sweep.expanded.points.size());
     rig.stop();
     m.ok = m.rig_time > 0;
@@ -404,7 +417,9 @@ int main(int argc, char** argv) {
                   format("start (connect, home, first references) %.1f, later references %.1f, ", r.homing,
                          r.references) +
                       format("%.3f per point beyond move+settle+integration (x %.0f points = %.1f)", r.per_point_excess,
-                             s->measured, r.per_point_excess * s->measured));
+                             s->measured, r.per_point_excess * s->measured) +
+                      format(", of which >= %.0f auto-range steps x (integration + range settle) = %.1f",
+                             r.range_steps, r.range_steps * (s->plan.integration + s->rig.detector.range_settle)));
           const double outside = (r.wall() - bound / r.time_scale) / s->measured;
           add_row("  wall beyond the bound per point" + at,
                   format("%.2f ms ((run wall %.2f s - bound/scale %.2f s) / points)", 1e3 * outside, r.wall(),
@@ -455,7 +470,7 @@ int main(int argc, char** argv) {
     w2 = std::max(w2, r.aim.size());
   }
   std::printf("%-*s | %-*s | %-*s | %s\n", static_cast<int>(w0), "what", static_cast<int>(w1), "figure",
-              static_cast<int>(w2), "aim", "");
+              static_cast<int>(w2), "aim", "verdict");
   std::printf("%s\n", std::string(w0 + w1 + w2 + 14, '-').c_str());
   for (const Row& r : rows)
     std::printf("%-*s | %-*s | %-*s | %s\n", static_cast<int>(w0), r.what.c_str(), static_cast<int>(w1),

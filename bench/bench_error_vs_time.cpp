@@ -178,7 +178,8 @@ int density_table() {
                   predicted * std::sqrt(std::max(1.0, f.reduced_chi2)), f.reduced_chi2, 100.0 * error / s.alpha,
                   within ? "yes" : "no", std::chrono::duration<double>(Clock::now() - w0).count(),
                   std::abs(fs.alpha - s.alpha), fs.alpha_sigma, fs.scale,
-                  f.ok ? "" : ("  refused: " + f.refusal).c_str());
+                  f.ok ? (fs.ok ? "" : ("  (+scale refused: " + fs.refusal + ")").c_str())
+                       : ("  refused: " + f.refusal).c_str());
       std::fflush(stdout);
     }
   }

@@ -138,10 +138,7 @@ SimulatedRig::SimulatedRig(RigOptions options) : options_(std::move(options)) {
   ::chmod(token_file().c_str(), 0600);
 
   try {
-    sim_ = std::make_unique<ChildProcess>(sim_args, sim_log());
-    const auto line = sim_->wait_for_line("{", kReadyTimeoutMs);
-    if (!line) throw std::runtime_error("gonio-sim gave no ready line; its stderr:\n" + tail(sim_log()));
-    sim_ready_ = nlohmann::json::parse(*line);
+    start_sim(sim_args);
     if (options_.start_goniod) start_goniod();
   } catch (...) {
     goniod_.reset();
@@ -161,12 +158,55 @@ SimulatedRig::~SimulatedRig() {
   }
 }
 
+void SimulatedRig::start_sim(const std::vector<std::string>& args) {
+  sim_ = std::make_unique<ChildProcess>(args, sim_log());
+  const auto line = sim_->wait_for_line("{", kReadyTimeoutMs);
+  if (!line) throw std::runtime_error("gonio-sim gave no ready line; its stderr:\n" + tail(sim_log()));
+  sim_ready_ = nlohmann::json::parse(*line);
+}
+
+void SimulatedRig::kill_sim() {
+  if (sim_) sim_->kill();
+}
+
+pid_t SimulatedRig::sim_pid() const { return sim_ ? sim_->pid() : -1; }
+pid_t SimulatedRig::goniod_pid() const { return goniod_ ? goniod_->pid() : -1; }
+
+std::vector<std::string> SimulatedRig::command_logs() const {
+  std::vector<std::string> logs{command_log()};
+  for (int i = 1; i <= sim_restarts_; ++i) logs.push_back(dir_ + "/commands." + std::to_string(i) + ".csv");
+  return logs;
+}
+
+void SimulatedRig::restart_sim(const std::string& faults_toml) {
+  sim_.reset();  // SIGTERM if it still runs; reaped either way
+  ++sim_restarts_;
+  const std::string suffix = std::to_string(sim_restarts_);
+  // The resolved rig file names the ports served before: the same endpoints goniod reconnects to.
+  std::vector<std::string> args{GONIO_SIM_BIN, "--rig", rig_file(), "--time-scale",
+                                format_number(options_.time_scale), "--command-log",
+                                dir_ + "/commands." + suffix + ".csv", "--seed",
+                                std::to_string(options_.seed + static_cast<std::uint64_t>(sim_restarts_)),
+                                "--sample-model", options_.sample_model, "--alpha",
+                                format_number(options_.alpha), "--eta", format_number(options_.eta),
+                                "--lit-from", options_.lit_from};
+  if (!faults_toml.empty()) {
+    const std::string path = dir_ + "/faults." + suffix + ".toml";
+    write_text_file(path, faults_toml);
+    args.push_back("--faults");
+    args.push_back(path);
+  }
+  start_sim(args);
+}
+
 void SimulatedRig::start_goniod() {
-  goniod_ = std::make_unique<ChildProcess>(
-      std::vector<std::string>{GONIOD_BIN, "--rig", rig_file(), "--db", db_file(), "--listen",
-                               "127.0.0.1:0", "--token-file", token_file(), "--time-scale",
-                               format_number(options_.time_scale)},
-      goniod_log());
+  std::vector<std::string> argv = options_.goniod_wrapper;
+  for (const std::string& word : {std::string(GONIOD_BIN), std::string("--rig"), rig_file(), std::string("--db"),
+                                  db_file(), std::string("--listen"), std::string("127.0.0.1:0"),
+                                  std::string("--token-file"), token_file(), std::string("--time-scale"),
+                                  format_number(options_.time_scale)})
+    argv.push_back(word);
+  goniod_ = std::make_unique<ChildProcess>(argv, goniod_log());
   // The ready line is a JSON object with "ready": true (its keys come sorted, so not first).
   std::optional<std::string> line;
   while ((line = goniod_->wait_for_line("{", kReadyTimeoutMs))) {

@@ -28,6 +28,9 @@ struct RigOptions {
   std::string extra_rig_toml;        // appended to the rig file (after the [monitor] table)
   std::string base_rig;              // empty: GONIO_SOURCE_DIR/rigs/single-interface.toml
   bool start_goniod = true;          // false: only gonio-sim (e.g. to run goniod on a bad rig)
+  // Words put before goniod's argv (e.g. a shell that ignores SIGXFSZ and execs "$@", so the pid
+  // stays goniod's); empty: goniod is started directly.
+  std::vector<std::string> goniod_wrapper;
 };
 
 class SimulatedRig {
@@ -54,6 +57,17 @@ class SimulatedRig {
   void restart_goniod();   // stops a running goniod (SIGTERM), starts it on the same db and rig
   void stop_goniod();      // SIGTERM, reap
   bool goniod_running();
+  pid_t goniod_pid() const;  // -1 when not started
+  // For the next restart_goniod() (e.g. drop a resource-limit wrapper).
+  void set_goniod_wrapper(std::vector<std::string> wrapper) { options_.goniod_wrapper = std::move(wrapper); }
+
+  // The rig "loses power": SIGKILL gonio-sim and reap it (goniod keeps running).
+  void kill_sim();
+  // Starts gonio-sim again on the ports it served before (the resolved rig file), with a fresh
+  // command log (command_logs() lists every one) and `faults_toml` (empty: no faults).
+  void restart_sim(const std::string& faults_toml = "");
+  pid_t sim_pid() const;
+  std::vector<std::string> command_logs() const;  // command_log() first, then one per restart
   // Stops goniod, then gonio-sim (SIGTERM), and returns gonio-sim's final JSON line (rig_time ...).
   nlohmann::json stop();
 
@@ -71,7 +85,9 @@ class SimulatedRig {
 
  private:
   void start_goniod();
+  void start_sim(const std::vector<std::string>& args);
   RigOptions options_;
+  int sim_restarts_ = 0;
   std::string dir_, token_;
   int port_ = 0;
   nlohmann::json sim_ready_;

@@ -83,6 +83,7 @@ stage_build() {
   run_ctest build
 }
 
+umockdev_tests='^Usbtmc'  # detector_usbtmc_test's cases (Usbtmc/..., UsbtmcDevice.*)
 stage_asan() {
   local build=build-asan
   configure $build -DGONIO_SANITIZE=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"
@@ -92,13 +93,14 @@ stage_asan() {
   ASAN_OPTIONS=verify_asan_link_order=0 cmake --build $build --parallel "$jobs"
   reset_reports $build
   local reports=$root/$build/sanitizer-reports supp=$root/cmake/sanitizers
-  # No detect_stack_use_after_return: with umockdev's preload the USBTMC test then dies of SIGSEGV
-  # before its first test, with no report (gcc 12, umockdev 0.17); it passes clean without it.
   export ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:verify_asan_link_order=0:log_path=$reports/asan"
   export LSAN_OPTIONS="suppressions=$supp/lsan.supp:print_suppressions=0"
   export UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:log_path=$reports/ubsan"
   local status=0
-  run_ctest $build || status=$?
+  run_ctest $build -E "$umockdev_tests" || status=$?
+  # The USBTMC tests run under umockdev-wrapper, whose preload makes ASan's own log_path file
+  # open crash the process at start (SIGSEGV, no report): their ASan reports go to stderr.
+  ASAN_OPTIONS="$ASAN_OPTIONS:log_path=stderr" run_ctest $build -R "$umockdev_tests" || status=$?
   check_reports $build || status=1
   unset ASAN_OPTIONS LSAN_OPTIONS UBSAN_OPTIONS
   return $status

@@ -437,6 +437,8 @@ int main(int argc, char** argv) {
           add_row("sweep efficiency, " + name + " at x1 (from both scales)",
                   format("rig time %.1f s / lower bound %.1f s = %.3f", real_time, bound, real_time / bound), "<= 1.05",
                   real_time / bound <= 1.05);
+          // Below the bound is impossible: the two runs saw different overheads (the load changed).
+          if (real_time < 0.98 * bound) rows.back().verdict = "NOISY (below the bound: rerun, or lower scales)";
           add_row("daemon overhead per point, " + name,
                   format("%.2f ms wall (daemon %.2f s per run outside the rig's own %.1f s", 1e3 * per_point, overhead,
                          rig_own) +

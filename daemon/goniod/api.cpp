@@ -6,6 +6,7 @@
 #include <cctype>
 #include <chrono>
 #include <regex>
+#include <thread>
 
 #include "gonio/daemon/fit_input.hpp"
 #include "gonio/protocol/version.hpp"
@@ -525,10 +526,18 @@ int Api::bind(const std::string& host, int port) {
   return port;
 }
 
-void Api::serve() { server_->listen_after_bind(); }
+void Api::serve() {
+  server_->listen_after_bind();
+  served_ = true;
+}
 
 void Api::stop() {
   hub_.close();
+  // A stop that arrives between bind and serve (a SIGTERM right after the ready line) would be
+  // lost: httplib's stop() does nothing until the server runs. Wait for it to run (briefly).
+  const auto give_up = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  while (!server_->is_running() && !served_ && std::chrono::steady_clock::now() < give_up)
+    std::this_thread::sleep_for(std::chrono::milliseconds(1));
   server_->stop();
 }
 

@@ -3,6 +3,7 @@
 // on loopback by default.
 #pragma once
 
+#include <atomic>
 #include <chrono>
 #include <condition_variable>
 #include <deque>
@@ -57,6 +58,7 @@ class Api {
   std::string token_;
   std::chrono::milliseconds fit_wait_;
   std::unique_ptr<httplib::Server> server_;
+  std::atomic<bool> served_{false};  // serve() has returned
 };
 
 }  // namespace gonio::goniod

@@ -8,6 +8,7 @@
 #include <httplib.h>
 #include <sqlite3.h>
 #include <sys/stat.h>
+#include <sys/wait.h>
 
 #include <map>
 #include <regex>
@@ -158,6 +159,7 @@ TEST(ApiAuth, HostileStringsAreStoredVerbatim) {
 struct Start {
   int exit_code = 0;
   std::optional<json> ready;
+  bool stopped_by_sigterm = false;  // served, then exited 0 on SIGTERM (not killed after the grace)
   std::string stderr_text;
 };
 Start start_goniod(const SimulatedRig& rig, const std::string& rig_file, const std::string& token_file,
@@ -171,7 +173,10 @@ Start start_goniod(const SimulatedRig& rig, const std::string& rig_file, const s
   Start out;
   if (auto line = goniod.wait_for_line("{", 20000)) {
     out.ready = json::parse(*line, nullptr, false);
-    goniod.terminate();
+    // SIGTERM right after the ready line: goniod must not lose it (it did while the server was
+    // bound but not yet serving).
+    const int status = goniod.terminate();
+    out.stopped_by_sigterm = WIFEXITED(status) && WEXITSTATUS(status) == 0;
     out.exit_code = -1;
   } else {
     goniod.wait(20000);
@@ -219,6 +224,7 @@ TEST(ApiAuth, TokenFileRefusedUnlessPrivateAndLongEnough) {
   ASSERT_EQ(::chmod(token.c_str(), 0600), 0);
   const Start ok = start_goniod(rig, rig.rig_file(), token, {"--listen", "127.0.0.1:0"});
   ASSERT_TRUE(ok.ready.has_value()) << ok.stderr_text;
+  EXPECT_TRUE(ok.stopped_by_sigterm) << "goniod needed SIGKILL: " << ok.stderr_text;
 }
 
 TEST(ApiAuth, ListensOnLoopbackUnlessToldOtherwise) {
@@ -234,6 +240,7 @@ TEST(ApiAuth, ListensOnLoopbackUnlessToldOtherwise) {
   write_text_file(rig_file, text);
   const Start by_default = start_goniod(rig, rig_file, rig.token_file(), {});
   ASSERT_TRUE(by_default.ready.has_value()) << by_default.stderr_text;
+  EXPECT_TRUE(by_default.stopped_by_sigterm) << "goniod needed SIGKILL: " << by_default.stderr_text;
   const std::string listen = by_default.ready->value("listen", "");
   EXPECT_EQ(listen.rfind("127.0.0.1:", 0), 0u) << listen;
   // --listen overrides it (here every interface, the operator's explicit choice).

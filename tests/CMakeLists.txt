@@ -6,7 +6,7 @@ function(gonio_test name)
   gtest_discover_tests(${name} DISCOVERY_TIMEOUT 60)
 endfunction()
 
-foreach(part support analysis protocol drivers/modbus drivers/detector simulators daemon integration reliability fuzz_regressions deploy)
+foreach(part support analysis protocol drivers/modbus drivers/detector simulators daemon integration fitting reliability fuzz_regressions deploy)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${part}/CMakeLists.txt)
     add_subdirectory(${part})
   endif()

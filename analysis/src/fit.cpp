@@ -538,11 +538,19 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
 
   // An optimum on a bound is no optimum: the data do not constrain the parameter there.
   const double bound_tol = 1e-6;
-  if (std::abs(log_alpha - std::log(alpha_lo)) < bound_tol ||
-      std::abs(log_alpha - std::log(alpha_hi)) < bound_tol) {
-    r.refusal = "alpha at its bound (" + fmt_num(r.alpha) + " in [" + fmt_num(alpha_lo) + ", " +
-                fmt_num(alpha_hi) +
-                "]): the data do not constrain it; widen the bounds or check the samples";
+  const bool at_low = std::abs(log_alpha - std::log(alpha_lo)) < bound_tol;
+  const bool at_high = std::abs(log_alpha - std::log(alpha_hi)) < bound_tol;
+  if (at_low || at_high) {
+    // The lowest cost lies at or past the bound: no optimum, whatever the number says. Which end
+    // tells the operator why (Phong's exponent runs opposite to roughness).
+    const bool too_rough = distribution == Distribution::phong ? at_low : at_high;
+    r.refusal = "alpha at its " + std::string(at_low ? "lower" : "upper") + " bound (" +
+                fmt_num(r.alpha) + " in [" + fmt_num(alpha_lo) + ", " + fmt_num(alpha_hi) +
+                "]): " +
+                (too_rough ? "the fit runs to ever rougher surfaces, so this model does not "
+                             "describe the data (compare the other models), or widen alpha_max"
+                           : "the data do not resolve a lobe this narrow (e.g. narrower than "
+                             "the detector cone); sample more finely or widen alpha_min");
     return r;
   }
   if (o.fit_eta && (std::abs(eta - o.eta_min) < bound_tol || std::abs(eta - o.eta_max) < bound_tol)) {
@@ -710,8 +718,21 @@ FitReport fit(const std::vector<MeasuredSample>& samples, const FitOptions& o) {
     report.fits.push_back(fit_model(selected, d, o));
     const ModelFit& f = report.fits.back();
     report.validation.push_back(f.ok ? validate_fit(f, samples, o) : std::vector<ValidationRow>{});
-    if (!f.ok) continue;
-    cmp << to_string(d) << " AIC " << fmt_num(f.aic) << "; ";
+    if (!f.ok) {
+      cmp << to_string(d) << " refused; ";  // its reason is in the fit's refusal
+      continue;
+    }
+    cmp << to_string(d) << " AIC " << fmt_num(f.aic);
+    // Goodness of fit: chi2 / dof of a model that describes the data is 1 +- sqrt(2 / dof); five
+    // of those above says the model (or the stated sigma) is wrong, whatever its alpha. On the
+    // robust cost (2 cost = chi2 without a loss), so outliers the loss discounts do not count.
+    const double dof = static_cast<double>(f.samples_used) - static_cast<double>(f.free_parameters);
+    const double spread = std::sqrt(2.0 / dof);
+    const double robust_reduced = 2.0 * f.cost / dof;
+    if (robust_reduced > 1.0 + 5.0 * spread)
+      cmp << " (robust chi2/dof " << fmt_num(robust_reduced) << ", expected 1 +- "
+          << fmt_num(spread) << ": does not describe the data within their uncertainties - a wrong model, or outliers)";
+    cmp << "; ";
     if (f.aic < best_aic) {
       second_aic = best_aic;
       best_aic = f.aic;

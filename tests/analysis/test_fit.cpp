@@ -127,10 +127,16 @@ TEST(Fit, GroundGlassGgx0394Within1PercentAndValidates) {
     EXPECT_LT(row.median_relative_error, 0.05) << row.incidence / kDeg;
   }
   EXPECT_EQ(held_out, 3);
-  // The wrong families miss the held-out data by far more than the noise.
-  const auto& beck_rows = report.validation[1];
-  ASSERT_EQ(beck_rows.size(), 4u);
-  EXPECT_GT(beck_rows.back().log_rms, 0.2);
+  // The wrong families miss the held-out data by far more than the noise, or (Beckmann running
+  // to ever rougher surfaces for GGX's tails) are refused at the bound of alpha.
+  const auto& beck = fit_of(report, Distribution::beckmann);
+  if (beck.ok) {
+    const auto& beck_rows = report.validation[1];
+    ASSERT_EQ(beck_rows.size(), 4u);
+    EXPECT_GT(beck_rows.back().log_rms, 0.2);
+  } else {
+    EXPECT_NE(beck.refusal.find("upper bound"), std::string::npos) << beck.refusal;
+  }
 }
 
 TEST(Fit, AcidEtchedGgx0553Within2Percent) {
@@ -338,9 +344,25 @@ TEST(Fit, AlphaAtBoundIsRefused) {
   const auto report = ga::fit(synthesize(truth, paper_sweep(4)), options);
   ASSERT_EQ(report.fits.size(), 1u);
   EXPECT_FALSE(report.fits[0].ok);
-  EXPECT_NE(report.fits[0].refusal.find("alpha at its bound"), std::string::npos)
+  EXPECT_NE(report.fits[0].refusal.find("alpha at its upper bound"), std::string::npos)
+      << report.fits[0].refusal;
+  EXPECT_NE(report.fits[0].refusal.find("does not describe the data"), std::string::npos)
       << report.fits[0].refusal;
   EXPECT_TRUE(std::isfinite(report.fits[0].alpha));
+  // The comparison names the refused model instead of leaving it out silently.
+  EXPECT_NE(report.comparison.find("ggx refused"), std::string::npos) << report.comparison;
+  EXPECT_FALSE(report.best);
+
+  // A lobe the data cannot resolve: the lower bound, with the other reason.
+  options.alpha_min = 0.6;
+  options.alpha_max = 2.0;
+  options.start_alpha_min = 0.6;
+  options.start_alpha_max = 2.0;
+  const auto low = ga::fit(synthesize(truth, paper_sweep(4)), options);
+  ASSERT_EQ(low.fits.size(), 1u);
+  EXPECT_FALSE(low.fits[0].ok);
+  EXPECT_NE(low.fits[0].refusal.find("alpha at its lower bound"), std::string::npos)
+      << low.fits[0].refusal;
 }
 
 TEST(Fit, NonPositiveValuesDroppedOrFloored) {
@@ -541,4 +563,41 @@ TEST(Fit, StartsSpanDecadesAndPhongEquivalents) {
   ASSERT_GE(phong.size(), 5u);
   EXPECT_NEAR(phong.front(), ga::phong_from_beckmann(1e-3), 1e-3);
   for (double p : phong) EXPECT_GE(p, options.phong_min_exponent);
+}
+
+// A wrong family at an odd optimum: Beckmann fitted to heavy-tailed GGX data runs to ever rougher
+// surfaces to reach the tails. With wide bounds it returns a number past alpha 2 (rms facet
+// slope near 55 deg) as ok; within the default bounds it is refused at the bound or marked by
+// the comparison as not describing the data.
+TEST(Fit, WrongFamilyRunningRoughIsRefusedAtTheBound) {
+  const ga::Microfacet<double> truth{Distribution::ggx, 0.553};
+  Sweep sw;
+  sw.theta_t_deg = grid(0.0, 85.0, 5.0);
+  sw.floor = 1e-9;  // deep tails: where GGX and Beckmann differ most
+  const auto data = synthesize(truth, sw);
+  ga::FitOptions options;  // the paper's protocol: normal incidence, Cauchy loss
+  options.models = {Distribution::beckmann, Distribution::ggx};
+  ga::FitOptions wide = options;
+  wide.alpha_max = 10.0;
+  const auto loose = ga::fit(data, wide);
+  ASSERT_EQ(loose.fits.size(), 2u);
+  EXPECT_GT(loose.fits[0].alpha, 2.0) << "the premise: Beckmann runs rough on these data";
+  // Within the default bounds: a refusal at the bound, or an interior optimum that the
+  // comparison marks as not describing the data; never the number past 2 reported as ok.
+  const auto bounded = ga::fit(data, options);
+  ASSERT_EQ(bounded.fits.size(), 2u);
+  const auto& beck = bounded.fits[0];
+  EXPECT_TRUE(std::isfinite(beck.alpha));
+  EXPECT_LE(beck.alpha, 2.0);
+  if (beck.ok) {
+    EXPECT_NE(bounded.comparison.find("does not describe the data"), std::string::npos)
+        << bounded.comparison;
+    EXPECT_GT(beck.reduced_chi2, 100.0);
+  } else {
+    EXPECT_NE(beck.refusal.find("upper bound"), std::string::npos) << beck.refusal;
+    EXPECT_NE(bounded.comparison.find("beckmann refused"), std::string::npos) << bounded.comparison;
+  }
+  ASSERT_TRUE(bounded.best);
+  EXPECT_EQ(*bounded.best, Distribution::ggx);
+  EXPECT_NEAR(bounded.fits[1].alpha, 0.553, 0.02 * 0.553);
 }

@@ -126,7 +126,7 @@ FitSettings paper_fit_settings(const gp::Rig& rig) {
 FitInput fit_input(const std::vector<SampleRecord>& samples, const std::vector<PlannedPoint>& points,
                    const gp::Rig& rig, const FitInputOptions& options) {
   if (!(options.relative_sigma_floor >= 0.0) || !std::isfinite(options.relative_sigma_floor))
-    throw std::invalid_argument("relative_sigma_floor must be finite and >= 0 (e.g. 0.01)");
+    throw std::invalid_argument("relative_sigma_floor must be finite and >= 0 (e.g. 0.003)");
   const ga::RigOptics optics = rig_optics(rig);
   // eta from the rig: the ambient (air, 1.0 as the reduction assumes) and the sample's index.
   const double n_air = optics.ambient_index, n_glass = rig.sample.index;
@@ -284,7 +284,7 @@ FitSettings fit_settings_from_json(const json& j, const FitSettings& defaults) {
   if (o.aperture == ga::ApertureModel::averaged)
     if (auto why = ga::validate(o.aperture_options)) throw std::invalid_argument("fit settings: " + *why);
   if (!(s.input.relative_sigma_floor >= 0.0 && s.input.relative_sigma_floor < 1.0))
-    refuse("relative_sigma_floor", "must be in [0, 1), e.g. 0.01");
+    refuse("relative_sigma_floor", "must be in [0, 1), e.g. 0.003");
   return s;
 }
 

@@ -69,9 +69,12 @@ struct FitOptions {
   std::optional<Side> side;  // restrict to one side; nullopt: both
 
   // Bounds of alpha (alpha_b, alpha_g); Phong's exponent bounds are the equivalents
-  // alpha_p = 2 alpha_b^-2 - 2 of these, clipped below at phong_min_exponent.
+  // alpha_p = 2 alpha_b^-2 - 2 of these, clipped below at phong_min_exponent. alpha 2 is an rms
+  // facet slope near 55 deg: beyond it multiple scattering, which the models leave out, dominates,
+  // so a wrong family's optimum out there (Beckmann on heavy-tailed GGX data) is refused as "at
+  // its bound" instead of reported as a number.
   double alpha_min = 1e-4;
-  double alpha_max = 10.0;
+  double alpha_max = 2.0;
   double phong_min_exponent = 1e-2;
 
   // Optional free parameters besides alpha. eta replaces the larger of (eta_i, eta_t) of every

@@ -20,9 +20,15 @@ namespace gonio::daemon {
 
 // How stored samples become fit input.
 struct FitInputOptions {
-  // sigma = max(bsdf_sigma, relative_sigma_floor * |bsdf|): the stored uncertainty counts the
-  // detector noise only; calibration and model error keep a sample from weighing more than this.
-  double relative_sigma_floor = 0.01;
+  // sigma = max(bsdf_sigma, relative_sigma_floor * |bsdf|). The stored uncertainty is the larger
+  // of goniod's read + shot noise model and the spread of the point's few readings; the source's
+  // flicker (0.1-0.3 % per reading for a stabilised laser; gonio-sim's example rig 0.2 %) is in
+  // the spread only, and the spread of 2 readings is under a third of the true sigma a quarter
+  // of the time. 0.3 % is that flicker plus the pointing error (encoder, following) on a steep
+  // lobe. It must not exceed the noise: the earlier 1 % made the reduced chi2 of a correct model
+  // ~0.07 on gonio-sim data (meaningless) and sigma(alpha) several times too large; with 0.3 %
+  // the correct model's reduced chi2 is near 1 (tests/fitting) and a wrong one's far above.
+  double relative_sigma_floor = 0.003;
 };
 
 // Everything a fit is run with; stored as the fit's settings_json.

@@ -178,11 +178,24 @@ TEST(ReliabilityCrash, KillNineAtTwentyFourSeededMomentsIncludingInsideCommits) 
   const std::string wal = rig.db_file() + "-wal";
   int kills = 0, in_commit = 0;
   std::size_t stored = 0;
-  std::vector<std::string> moments;
+  std::vector<std::string> moments, suspensions;
   while (kills < 24) {
     const std::size_t want = stored + static_cast<std::size_t>(more_points(random));
     if (want >= 29) break;  // leave the last point to finish
-    ASSERT_TRUE(wait_for_stored(rig, run, want, 60)) << "no progress after kill " << kills;
+    // A restart may find the rig mid-fault (a kill during homing leaves a controller busy): a
+    // suspension with its reason is resumed, as an operator would.
+    auto progress_deadline = std::chrono::steady_clock::now() + std::chrono::seconds(60);
+    while (!wait_for_stored(rig, run, want, 0.5)) {
+      auto [status, body] = rig.get("/v1/runs/" + std::to_string(run));
+      if (status == 200 && body.value("state", "") == "suspended") {
+        suspensions.push_back(body.value("reason", ""));
+        EXPECT_FALSE(suspensions.back().empty());
+        rig.post("/v1/runs/" + std::to_string(run) + "/resume", nlohmann::json::object());
+      }
+      ASSERT_LT(std::chrono::steady_clock::now(), progress_deadline)
+          << "no progress after kill " << kills << "; run: " << body.dump() << "; goniod log:\n"
+          << read_text_file(rig.goniod_log()).substr(0, 4000);
+    }
     if (kills % 2 == 1) {
       // Busy-poll the WAL's size (no sleep: the write lasts microseconds to milliseconds).
       const off_t size = file_size(wal);
@@ -204,7 +217,7 @@ TEST(ReliabilityCrash, KillNineAtTwentyFourSeededMomentsIncludingInsideCommits) 
   SCOPED_TRACE("seed " + std::to_string(seed));
   EXPECT_GE(kills, 20);
   EXPECT_GE(in_commit, 10);
-  std::vector<std::string> reasons;
+  std::vector<std::string> reasons = suspensions;
   ASSERT_EQ(drive_to_end(rig, run, 3, 90, reasons), "completed");
   expect_within_soft_limits(rig);
   rig.stop();
@@ -216,6 +229,7 @@ TEST(ReliabilityCrash, KillNineAtTwentyFourSeededMomentsIncludingInsideCommits) 
   EXPECT_GT(retaken, 0) << "no sample re-taken after a kill is flagged retaken";
   std::string list;
   for (const auto& m : moments) list += m + " ";
+  for (const auto& r : reasons) list += "\n  suspended: " + r;
   std::printf("RESULT goniod_kill9 seed %llu: %d kills (%d at a WAL write), %zu resumes, %zu/%lld samples, "
               "flags: %s\n  moments: %s\n",
               static_cast<unsigned long long>(seed), kills, in_commit, reasons.size(), stored_run.samples.size(),

@@ -30,7 +30,7 @@ struct RawReply {
 
 int port_of(const SimulatedRig& rig) { return std::stoi(rig.url().substr(rig.url().rfind(':') + 1)); }
 
-// One request on a fresh connection, written as given; reads until goniod closes it.
+// One request on a fresh connection, written as given.
 RawReply raw_request(const SimulatedRig& rig, const std::string& request) {
   const int fd = ::socket(AF_INET, SOCK_STREAM, 0);
   if (fd < 0) throw std::runtime_error("socket failed");
@@ -50,9 +50,18 @@ RawReply raw_request(const SimulatedRig& rig, const std::string& request) {
     if (n <= 0) break;  // goniod may answer (413, 401) and close before it has read everything
     sent += static_cast<size_t>(n);
   }
+  // Until the answer is complete (its Content-Length) or goniod closes: after a request it cannot
+  // parse, httplib answers at once but keeps the connection until its read timeout.
   std::string text;
   char buffer[4096];
   for (;;) {
+    const size_t head = text.find("\r\n\r\n");
+    if (head != std::string::npos) {
+      std::string lower = text.substr(0, head);
+      for (auto& ch : lower) ch = static_cast<char>(std::tolower(static_cast<unsigned char>(ch)));
+      const size_t at = lower.find("content-length: ");
+      if (at != std::string::npos && text.size() >= head + 4 + std::stoul(lower.substr(at + 16))) break;
+    }
     const ssize_t n = ::recv(fd, buffer, sizeof buffer, 0);
     if (n <= 0) break;
     text.append(buffer, static_cast<size_t>(n));
@@ -153,9 +162,17 @@ std::vector<Case> malformed(const std::string& plan) {
 TEST(ApiRequests, MalformedRequestsGetA4xxWithAMessageAndChangeNothing) {
   SimulatedRig rig;
   const auto cases = malformed(plan_text("quick-normal.toml"));
+  double slowest = 0;
+  std::string slowest_case;
   for (const Case& c : cases) {
     SCOPED_TRACE(c.name + ": " + c.method + " " + c.path);
+    const auto began = std::chrono::steady_clock::now();
     const RawReply reply = raw_request(rig, request_text(rig, c));
+    const double took = std::chrono::duration<double>(std::chrono::steady_clock::now() - began).count();
+    if (took > slowest) {
+      slowest = took;
+      slowest_case = c.name;
+    }
     EXPECT_EQ(reply.status, c.status) << reply.body;
     EXPECT_NE(reply.headers.find("content-type: application/json"), std::string::npos) << reply.headers;
     const json body = json::parse(reply.body, nullptr, false);
@@ -176,7 +193,8 @@ TEST(ApiRequests, MalformedRequestsGetA4xxWithAMessageAndChangeNothing) {
   ASSERT_EQ(runs_status, 200);
   EXPECT_TRUE(runs.at("runs").empty()) << runs.dump();
   EXPECT_TRUE(read_command_log(rig.command_log()).empty()) << "the simulator was commanded";
-  std::printf("%zu malformed requests refused; goniod still serves\n", cases.size());
+  std::printf("%zu malformed requests refused; goniod still serves; slowest answer %.3f s (%s)\n", cases.size(),
+              slowest, slowest_case.c_str());
 }
 
 // curl -X POST without -d sends neither Content-Length nor a body: the commands that take no

@@ -4,7 +4,7 @@
 // a sensible answer (alpha within a stated tolerance of the truth, a finite sigma) or refuses with
 // a reason; never NaN, never a silent wrong answer. Every case prints one "FITCASE" row (truth,
 // alpha +- sigma, relative error, best model, wall time):
-//   ctest --test-dir build -R fitting_ --verbose | grep FITCASE
+//   ctest --test-dir build -R FittingCases --verbose | grep FITCASE
 #include <gtest/gtest.h>
 #include <sqlite3.h>
 
@@ -312,6 +312,8 @@ void few_points_case(const char* name, double step, double tolerance) {
   expect_finite(fit.report);
   const auto& f = fit.report.fits.at(0);
   row(name, "ggx", 0.394, f, fit.report, since(t0));
+  std::printf("FITCASE | %s: %zu samples stored, %zu usable; input %s\n", name, fit.report.samples_total,
+              fit.report.samples_selected, json::parse(fit.record.result_json).at("input").dump().c_str());
   expect_sensible(f, 0.394, tolerance);
 }
 

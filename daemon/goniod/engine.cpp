@@ -230,7 +230,12 @@ std::string Engine::abort(std::int64_t run_id) {
   bool active = false;
   {
     std::lock_guard lock(mutex_);
-    active = status_.run_id == run_id && status_.state != "idle";
+    // Only a run the worker is inside is aborted by the worker; a paused, suspended or held run
+    // waits outside it and is aborted here.
+    const bool waiting = run->state == RunState::paused || run->state == RunState::suspended ||
+                         held_.count(run_id) > 0;
+    held_.erase(run_id);
+    active = !waiting && status_.run_id == run_id && status_.state != "idle";
     if (active) {
       command_ = Command::abort;
       command_run_ = run_id;
@@ -257,6 +262,15 @@ void Engine::emergency_stop() {
   event(0, "estop", result ? "emergency stop: every axis stopped"
                            : "emergency stop: " + result.error().describe() +
                                  " - check the controllers and stop them by hand");
+}
+
+void Engine::distrust(const gd::DeviceError& error) {
+  // A link that went away or a controller that lost its homing may have been power-cycled: its
+  // configuration and position are re-established (connect, configure, home) before it moves.
+  if (error.kind == gd::ErrorKind::disconnected || error.kind == gd::ErrorKind::not_homed) {
+    connected_ = false;
+    homed_ = false;
+  }
 }
 
 void Engine::hold(std::int64_t run_id, const std::string& reason) {
@@ -295,6 +309,7 @@ void Engine::worker() {
       if (shutdown_) return;
     }
     bool blocked = false;
+    std::optional<daemon::RunRecord> waiting;  // the paused or suspended run the engine waits on
     std::map<std::int64_t, std::string> held;
     {
       std::lock_guard lock(mutex_);
@@ -310,7 +325,10 @@ void Engine::worker() {
           next = r.id;
           break;
         }
-        if (r.state == RunState::paused || r.state == RunState::suspended) blocked = true;
+        if (r.state == RunState::paused || r.state == RunState::suspended) {
+          if (!blocked) waiting = r;
+          blocked = true;
+        }
       }
       if (!next && !blocked) {
         for (const daemon::RunRecord& r : store_.runs())
@@ -324,7 +342,14 @@ void Engine::worker() {
     }
     if (!next) {
       std::unique_lock lock(mutex_);
-      if (held_.empty()) status_.state = "idle";
+      // A paused or suspended run is what the status shows (and why), not "idle".
+      if (waiting && held_.empty()) {
+        status_.state = daemon::to_string(waiting->state);
+        status_.run_id = waiting->id;
+        status_.reason = waiting->reason;
+      } else if (held_.empty()) {
+        status_.state = "idle";
+      }
       wake_.wait_for(lock, std::chrono::milliseconds(200));
       continue;
     }
@@ -547,7 +572,7 @@ void Engine::run_one(std::int64_t run_id) {
   const double started_at = rig_now();
   {
     std::lock_guard lock(mutex_);
-    command_ = Command::none;
+    if (command_run_ != run_id) command_ = Command::none;  // a command for this run still applies
     status_ = EngineStatus{};
     status_.state = "running";
     status_.run_id = run_id;
@@ -560,6 +585,7 @@ void Engine::run_one(std::int64_t run_id) {
 
   try {
     if (auto st = prepare_hardware(run_id); !st) {
+      distrust(st.error());
       suspend(run_id, RunState::suspended, st.error().describe());
       return;
     }
@@ -571,11 +597,13 @@ void Engine::run_one(std::int64_t run_id) {
       gd::Status st = d->set_integration(plan.integration);
       if (st) st = d->set_auto_range(true);
       if (!st) {
+        distrust(st.error());
         suspend(run_id, RunState::suspended, "detector: " + st.error().describe());
         return;
       }
     }
     if (auto st = measure_references(run_id, plan); !st) {
+      distrust(st.error());
       suspend(run_id, RunState::suspended, st.error().describe());
       return;
     }
@@ -612,6 +640,7 @@ void Engine::run_one(std::int64_t run_id) {
       }
       if (reference_every > 0 && refs_.measured_since >= reference_every) {
         if (auto st = measure_references(run_id, plan); !st) {
+          distrust(st.error());
           suspend(run_id, RunState::suspended, st.error().describe());
           return;
         }
@@ -642,6 +671,7 @@ void Engine::run_one(std::int64_t run_id) {
           }
           st = r.error();
         }
+        distrust(st.error());
         if (!st.error().retryable || retries >= plan.retries) {
           suspend(run_id, RunState::suspended,
                   "point " + std::to_string(idx) + ": " + st.error().describe() + " after " +
@@ -651,7 +681,7 @@ void Engine::run_one(std::int64_t run_id) {
         ++retries;
         event(run_id, "fault", "point " + std::to_string(idx) + ": " + st.error().describe() + "; retrying",
               json{{"point", idx}, {"retry", retries}}.dump());
-        if (!homed_) {
+        if (!homed_ || !connected_) {
           if (auto h = prepare_hardware(run_id); !h) {
             suspend(run_id, RunState::suspended, h.error().describe());
             return;

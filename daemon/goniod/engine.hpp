@@ -96,7 +96,8 @@ class Engine {
   drivers::Status start_move(const analysis::AxisAngles& target);
   drivers::Status wait_in_position(const analysis::AxisAngles& target, double& position_error,
                                    std::string& readback_json);
-  bool interrupt_pending() const;  // check_interrupt without the throw
+  bool interrupt_pending() const;
+  void distrust(const drivers::DeviceError& error);  // after this error: reconnect and re-home  // check_interrupt without the throw
   // Suspends in memory when the store cannot take the state (disk full): the run is held until
   // resumed, and the reason says the database could not be written.
   void hold(std::int64_t run_id, const std::string& reason);

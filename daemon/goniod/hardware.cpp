@@ -101,6 +101,7 @@ Status Hardware::connect() {
     s.backlash = c.backlash;
     s.backlash_side = c.backlash_side == gp::BacklashSide::below ? +1 : -1;
     s.in_position_window = c.in_position_window;
+    s.require_homed = true;
     if (auto st = axes_[k]->configure(s); !st) {
       gd::DeviceError e = st.error();
       e.message = "axis " + describe_axis(k) + ": " + e.message +
@@ -108,7 +109,14 @@ Status Hardware::connect() {
       return e;
     }
   }
-  if (auto info = detector_->configure(); !info) {
+  // An instrument that was power-cycled leaves a stale connection: the first query finds it closed
+  // and the transport reconnects on the next one.
+  auto configure = [](gd::Detector& d) {
+    auto info = d.configure();
+    if (!info && info.error().kind == gd::ErrorKind::disconnected) info = d.configure();
+    return info;
+  };
+  if (auto info = configure(*detector_); !info) {
     gd::DeviceError e = info.error();
     e.message = "detector: " + e.message + " (check the detector's cable, power and the rig file's [detector])";
     return e;
@@ -118,7 +126,7 @@ Status Hardware::connect() {
                         ": correct [detector] ranges and gains");
   }
   if (monitor_) {
-    if (auto info = monitor_->configure(); !info) {
+    if (auto info = configure(*monitor_); !info) {
       gd::DeviceError e = info.error();
       e.message = "beam monitor: " + e.message + " (check the rig file's [monitor])";
       return e;
@@ -128,12 +136,22 @@ Status Hardware::connect() {
 }
 
 Status Hardware::home_all(double timeout_seconds, const std::function<bool()>& cancelled) {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_seconds);
   for (size_t k = 0; k < axes_.size(); ++k) {
     if (rig_.axes[k].absolute_encoder) continue;
     if (auto st = axes_[k]->clear_faults(); !st) return st;
-    if (auto st = axes_[k]->home(); !st) return st;
+    auto st = axes_[k]->home();
+    // A controller still busy (homing ordered by a goniod that was killed, say) refuses with a
+    // retryable exception: let it finish its motion, then home again (or keep its fresh homing).
+    while (!st && st.error().retryable && std::chrono::steady_clock::now() < deadline) {
+      if (cancelled && cancelled()) return st;
+      auto state = axes_[k]->poll();
+      if (!state) return state.error();
+      if (!state->moving) st = axes_[k]->home();
+      else std::this_thread::sleep_for(std::chrono::milliseconds(2));  // poll period
+    }
+    if (!st) return st;
   }
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_seconds);
   while (true) {
     bool all = true;
     for (size_t k = 0; k < axes_.size(); ++k) {

@@ -4,6 +4,7 @@
 
 #include <cmath>
 #include <fstream>
+#include <map>
 #include <sstream>
 
 #include "gonio/daemon/plan.hpp"
@@ -230,4 +231,18 @@ TEST(Plan, FullHemisphereOrderBeatsTheNestedLoopAndNearsTheBound) {
   EXPECT_LT(expanded.estimate.motion, 1.25 * bound);
   std::printf("full hemisphere: motion %.1f s planner, %.1f s nested loop, %.1f s lower bound; total %.1f s vs %.1f s\n",
               expanded.estimate.motion, naive.motion, bound, expanded.estimate.total(), naive.total());
+}
+
+// theta_o = 0 is one direction whatever the azimuth: an out-of-plane sweep measures it once per
+// incidence and side, not once per azimuth.
+TEST(Plan, TheNormalDirectionIsMeasuredOncePerIncidence) {
+  const gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/out-of-plane.toml");
+  const gd::Plan plan = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/full-hemisphere.toml", rig);
+  ASSERT_GT(plan.azimuths.size(), 1u);
+  const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
+  std::map<std::pair<double, int>, int> at_pole;
+  for (const gd::SweepPoint& p : expanded.points)
+    if (std::abs(p.point.theta_o) < 1e-9) ++at_pole[{p.point.theta_i, static_cast<int>(p.point.lobe)}];
+  ASSERT_FALSE(at_pole.empty());
+  for (const auto& [key, n] : at_pole) EXPECT_EQ(n, 1) << "theta_i " << key.first << " rad: " << n << " points at theta_o = 0";
 }

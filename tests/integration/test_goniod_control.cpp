@@ -51,6 +51,18 @@ TEST(GoniodControl, PauseResumeAbortAndEmergencyStop) {
   ASSERT_EQ(st_estop, 202) << estop.dump();
   auto stopped = rig.wait_for_run_state(run, {"paused"}, 30);
   EXPECT_NE(stopped.at("reason").get<std::string>().find("emergency stop"), std::string::npos) << stopped.dump();
+  // The status shows the paused run and why (not "idle"), and that the emergency stop holds.
+  nlohmann::json shown;
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(10);
+  do {
+    shown = rig.get("/v1/status").second;
+    if (shown.value("state", "") == "paused") break;
+    std::this_thread::sleep_for(std::chrono::milliseconds(20));  // poll interval, not a readiness guess
+  } while (std::chrono::steady_clock::now() < deadline);
+  EXPECT_EQ(shown.value("state", ""), "paused") << shown.dump();
+  EXPECT_EQ(shown.value("run_id", std::int64_t{0}), run) << shown.dump();
+  EXPECT_TRUE(shown.value("estopped", false)) << shown.dump();
+  EXPECT_NE(shown.value("reason", "").find("emergency stop"), std::string::npos) << shown.dump();
   int stops = 0;
   for (const auto& row : read_command_log(rig.command_log())) stops += row.kind == "stop";
   // gonio-sim logs a stop only when it interrupts a move; the estop may land between moves.

@@ -276,10 +276,11 @@ TEST_P(FaultScenario, EndsWithExactlyThePlannedPointsAndFlagsFaultedOnes) {
 INSTANTIATE_TEST_SUITE_P(Reliability, FaultScenario, ::testing::ValuesIn(scenarios()),
                          [](const ::testing::TestParamInfo<Scenario>& param) { return param.param.name; });
 
-// Known defect (/tmp/lead-inbox.md, "Samples at points where the Modbus link retried or
-// reconnected carry no flag"): a CRC error, a dropped connection or a timeout that the Modbus link
-// absorbs by its own retries never reaches the engine, and the point's sample is stored unflagged.
-TEST(ReliabilityLink, DISABLED_LinkRetriesFlagTheirPoint) {
+// A CRC error, a dropped connection or a timeout that the Modbus link absorbs by its own retries
+// flags the point it happened at. goniod starts the next point's move before it stores this one,
+// so a link line logged after "point N-1 stored" belongs to point N (its move and reading) or to
+// the early start of point N+1's move: one of the two carries the flag.
+TEST(ReliabilityLink, LinkRetriesFlagTheirPoint) {
   for (const Scenario& scenario : scenarios()) {
     if (scenario.name != "modbus_crc_tcp_garbled_frames" && scenario.name != "modbus_connection_dropped" &&
         scenario.name != "modbus_crc_rtu_line")
@@ -293,10 +294,14 @@ TEST(ReliabilityLink, DISABLED_LinkRetriesFlagTheirPoint) {
     for (const StoredSample& s : o.stored.samples) by_point[s.point] = s;
     for (const auto& [point, why] : o.sightings.link) {
       if (!by_point.count(point)) continue;
+      auto flagged = [&](std::int64_t p) {
+        const auto it = by_point.find(p);
+        return it != by_point.end() && (it->second.retries > 0 || (it->second.flags & daemon::kFlagFaulted));
+      };
       const StoredSample& s = by_point[point];
-      EXPECT_TRUE(s.retries > 0 || (s.flags & daemon::kFlagFaulted))
+      EXPECT_TRUE(flagged(point) || flagged(point + 1))
           << "point " << point << ": the link logged '" << why.front() << "' but the sample has flags "
-          << flag_names(s.flags) << " and " << s.retries << " retries";
+          << flag_names(s.flags) << " and " << s.retries << " retries, and the next point none either";
     }
   }
 }

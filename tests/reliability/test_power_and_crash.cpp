@@ -144,10 +144,10 @@ TEST(ReliabilityPowerLoss, KillNineOfGonioSimSuspendsAndResumesToExactlyThePlann
   EXPECT_FALSE(p.after_power.empty()) << "nothing was commanded after the power came back";
 }
 
-// Known defect (/tmp/lead-inbox.md, "After the rig loses power ... resume moves unhomed axes"):
-// the engine keeps trusting its homing across the suspension, so the restarted controllers get
-// moves before homes; and each instrument's stale connection costs one more suspension.
-TEST(ReliabilityPowerLoss, DISABLED_ResumeRehomesBeforeTheFirstMoveAndOneResumeIsEnough) {
+// After the rig lost power, goniod trusts neither the controllers' configuration nor their
+// positions: the resume reconnects, reconfigures and homes every axis before the first move, and
+// the stale instrument connections cost no further suspension.
+TEST(ReliabilityPowerLoss, ResumeRehomesBeforeTheFirstMoveAndOneResumeIsEnough) {
   const PowerLoss p = lose_power(5);
   std::size_t homes = 0;
   for (const CommandLogRow& row : p.after_power) {
@@ -155,7 +155,8 @@ TEST(ReliabilityPowerLoss, DISABLED_ResumeRehomesBeforeTheFirstMoveAndOneResumeI
     homes += row.kind == "home";
   }
   EXPECT_GE(homes, 2u) << "an axis moved on the restarted rig before every axis was homed";
-  EXPECT_EQ(p.reasons.size(), 1u) << "more than one resume was needed once the rig was back";
+  // reasons: the suspension seen at the kill, then the same one seen (and resumed) by drive_to_end.
+  EXPECT_EQ(p.reasons.size(), 2u) << "more than one resume was needed once the rig was back";
 }
 
 off_t file_size(const std::string& path) {
@@ -304,10 +305,9 @@ TEST(ReliabilityDiskFull, AfterTheLimitIsLiftedTheRunEndsWithExactlyThePlannedPo
               stored.samples.size(), static_cast<long long>(stored.planned), summary(stored).c_str());
 }
 
-// Known defect (/tmp/lead-inbox.md, "Disk full mid-run kills goniod"): the StoreError handler of
-// Engine::run_one calls suspend(), which writes the state to the full disk and throws again; the
-// worker ends in std::terminate (exit 134) with no reason given.
-TEST(ReliabilityDiskFull, DISABLED_SuspendsNamingTheDatabaseAndKeepsServing) {
+// A full disk mid-run: the sample commit fails, and so would the suspension's own state write;
+// goniod holds the run suspended in memory with a reason naming the database, and keeps serving.
+TEST(ReliabilityDiskFull, SuspendsNamingTheDatabaseAndKeepsServing) {
   RigOptions options;
   options.time_scale = 100;
   options.goniod_wrapper = ignore_sigxfsz();

@@ -454,6 +454,7 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOpt
       for (double v : values)
         if (thetas.empty() || v - thetas.back() > kSameAngle) thetas.push_back(v);
 
+      bool pole_measured = false;  // theta_o = 0 is one direction whatever the azimuth
       for (double phi : plan.azimuths) {
         // Resolve each point near the previous one, so a sweep stays on one branch of the arm
         // (detector 180 and -180 are one pose; the next point decides which is nearer).
@@ -463,6 +464,13 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOpt
           if (plan.isotropic && theta_i == 0 && (theta_o < -kSameAngle || phi < 0)) {
             ++out.dropped_by_symmetry;
             continue;
+          }
+          if (std::abs(theta_o) < kSameAngle) {
+            if (pole_measured) {
+              ++out.dropped_by_symmetry;
+              continue;
+            }
+            pole_measured = true;
           }
           SweepPoint sp;
           sp.point = {theta_i, plan.lit_from, theta_o, side, phi, 0.0};

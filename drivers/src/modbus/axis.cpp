@@ -189,6 +189,15 @@ Status ModbusAxis::move_to(double target) {
                       "move_to on " + where() +
                           ": the controller has a latched fault; clear it (clear_faults) first");
   }
+  // A controller that lost its homing (power cycle, reboot) has no trusted position: no motion
+  // until it is homed again.
+  if (settings_.require_homed && !decoded->state.homed) {
+    DeviceError e = make_error(ErrorKind::not_homed,
+                               "move_to on " + where() +
+                                   " refused: the controller is not homed (power cycle or reboot?); home it first");
+    e.retryable = true;  // after homing
+    return e;
+  }
 
   const MovePlan plan = plan_move(decoded->position_steps, steps, backlash_steps_,
                                   settings_.backlash_side, soft_min_steps_, soft_max_steps_);

@@ -30,6 +30,9 @@ struct AxisSettings {
   double backlash = 0.0;      // radians of take-up travel past the target
   int backlash_side = +1;     // approach every target from below (+1: moving up) or above (-1)
   double in_position_window = 0.0;  // radians
+  // move_to refuses (ErrorKind::not_homed, retryable) while the controller reports itself not
+  // homed: goniod sets it, so a power-cycled controller never moves before it is homed again.
+  bool require_homed = false;
 };
 
 class Axis {

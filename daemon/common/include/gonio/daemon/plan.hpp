@@ -89,7 +89,8 @@ struct EstimateOptions {
 
 struct ExpandedPlan {
   std::vector<SweepPoint> points;  // measurement order; masked points kept in place
-  int dropped_by_symmetry = 0;     // points an isotropic sample makes redundant
+  int dropped_by_symmetry = 0;     // points an isotropic sample makes redundant, and theta_o = 0
+                                   // repeated at further azimuths (one direction)
   int masked = 0;
   SweepEstimate estimate;
 };

@@ -28,18 +28,6 @@ gd::DeviceError error_of(gd::ErrorKind kind, const std::string& message, bool re
   return e;
 }
 
-// ISO 8601 UTC with milliseconds, as the store writes its timestamps.
-std::string utc_now() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
-  const auto millis = std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
-  std::tm tm{};
-  gmtime_r(&seconds, &tm);
-  char text[40];
-  const size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &tm);
-  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
-  return text;
-}
 
 ga::AxisAngles axes_from_json(const std::string& text) {
   const json j = json::parse(text);
@@ -127,7 +115,7 @@ void Engine::event(std::int64_t run_id, const std::string& kind, const std::stri
   e.kind = kind;
   e.message = message;
   e.data_json = data_json;
-  e.at = utc_now();  // the store stamps its own copy; the live stream needs one too
+  e.at = daemon::utc_timestamp();  // the store stamps its own copy; the live stream needs one too
   try {
     e.id = store_.append_event(e);
   } catch (const daemon::StoreError&) {
@@ -758,7 +746,7 @@ void Engine::run_one(std::int64_t run_id) {
                               {"sigma", r.u_bsdf}, {"flags", s.flags}, {"retries", s.retries},
                               {"rig_time", spent}, {"estimated_left", left}}
                              .dump();
-      stored.at = utc_now();
+      stored.at = daemon::utc_timestamp();
       // The sample, the cursor and the point's event: one transaction, one disk sync.
       stored.id = store_.commit_sample(s, done, &stored);
       ++refs_.measured_since;

@@ -19,17 +19,6 @@ constexpr std::size_t kKeptOutcomes = 64;
 // Two incidences closer than this are the same (the fit's default incidence_tolerance).
 constexpr double kSameIncidenceDeg = 0.5;
 
-std::string utc_now() {
-  const auto now = std::chrono::system_clock::now();
-  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
-  const auto millis = std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
-  std::tm tm{};
-  gmtime_r(&seconds, &tm);
-  char text[40];
-  const size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &tm);
-  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
-  return text;
-}
 
 // The best model of a stored fit's report, with its alpha: what the "done" event names.
 json best_of(const json& report) {
@@ -220,7 +209,7 @@ void Fitter::emit(std::int64_t run_id, const std::string& message, const json& d
   e.kind = "fit";
   e.message = message;
   e.data_json = data.dump();
-  e.at = utc_now();
+  e.at = daemon::utc_timestamp();
   try {
     e.id = store_.append_event(e);
   } catch (const daemon::StoreError&) {

@@ -1,5 +1,8 @@
 #include "gonio/daemon/store.hpp"
 
+#include <cstdio>
+#include <ctime>
+#include <chrono>
 #include <sqlite3.h>
 
 #include <array>
@@ -511,6 +514,18 @@ std::vector<FitRecord> Store::fits(std::int64_t run_id) const {
     out.push_back(std::move(f));
   }
   return out;
+}
+
+std::string utc_timestamp() {
+  const auto now = std::chrono::system_clock::now();
+  const std::time_t seconds = std::chrono::system_clock::to_time_t(now);
+  const auto millis = std::chrono::duration_cast<std::chrono::milliseconds>(now.time_since_epoch()).count() % 1000;
+  std::tm tm{};
+  gmtime_r(&seconds, &tm);
+  char text[40];
+  const size_t n = std::strftime(text, sizeof text, "%Y-%m-%dT%H:%M:%S", &tm);
+  std::snprintf(text + n, sizeof text - n, ".%03dZ", static_cast<int>(millis));
+  return text;
 }
 
 }  // namespace gonio::daemon

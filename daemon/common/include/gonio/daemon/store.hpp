@@ -107,6 +107,10 @@ struct ReferenceRecord {
   std::string taken_at;
 };
 
+// Now, as ISO 8601 UTC with milliseconds ("2026-12-13T07:48:12.838Z"): the form the store writes
+// its own timestamps in, for records that travel before they are stored (live events).
+std::string utc_timestamp();
+
 struct EventRecord {
   std::int64_t id = 0;
   std::int64_t run_id = 0;        // 0: not tied to a run (estop, daemon start)

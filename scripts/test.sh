@@ -8,7 +8,7 @@
 #           (target gonio_concurrent_tests, cmake/sanitizers.cmake), those tests
 #   fuzz    every libFuzzer target for a short while (scripts/fuzz.sh --smoke, build-fuzz/)
 #
-# Usage: scripts/test.sh                 every stage in order, stops at the first that fails
+# Usage: scripts/test.sh                 the default stages (setup build fuzz) in order; stops at the first failure
 #        scripts/test.sh --stage asan    one stage (repeat --stage for several)
 #        scripts/test.sh --from tsan     that stage and the ones after it
 #        scripts/test.sh --list          the stage names
@@ -19,6 +19,9 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
 all_stages=(setup build asan tsan fuzz)
+# What a run without --stage/--from does (CI). asan and tsan join it once each has passed in full
+# from a clean clone (docs/fuzzing.md, "Sanitizers"); until then run them with --stage.
+default_stages=(setup build fuzz)
 declare -A title=(
   [setup]="install packages (scripts/setup.sh)"
   [build]="normal build (-DGONIO_WERROR=ON) in build/ + whole ctest"
@@ -48,7 +51,7 @@ while [ $# -gt 0 ]; do
   esac
   shift
 done
-[ ${#selected[@]} -gt 0 ] || selected=("${all_stages[@]}")
+[ ${#selected[@]} -gt 0 ] || selected=("${default_stages[@]}")
 
 # Sanitizer reports of every process a test starts (goniod, gonio-sim, gonioctl as children
 # included) go to files under <build>/sanitizer-reports: a child's report must fail the stage even

@@ -1,6 +1,7 @@
 // goniod: the gonio control and acquisition daemon. Initialises in dependency order (rig file,
 // token, store, devices, engine, API), finalises in reverse; signals are taken by one thread with
 // sigwait, so no handler does more than the kernel's own bookkeeping (design.md example 8).
+#include <filesystem>
 #include <CLI/CLI.hpp>
 #include <pthread.h>
 #include <signal.h>
@@ -146,9 +147,15 @@ int main(int argc, char** argv) {
     std::fprintf(stderr, "goniod: %s\n", e.what());
     return 2;
   }
-  if (db_path.empty()) db_path = rig.storage.path;
+  // Paths from the rig file are relative to the rig file (not to wherever goniod was started);
+  // paths given as flags are relative to the working directory, as any command's.
+  const auto beside_rig = [&](const std::string& path) {
+    const std::filesystem::path p(path);
+    return p.is_relative() ? (std::filesystem::path(rig_path).parent_path() / p).string() : path;
+  };
+  if (db_path.empty()) db_path = beside_rig(rig.storage.path);
   if (listen.empty()) listen = rig.api.listen;
-  if (token_file.empty()) token_file = rig.api.token_file;
+  if (token_file.empty()) token_file = beside_rig(rig.api.token_file);
 
   std::string token;
   gonio::protocol::HostPort where;

@@ -649,6 +649,9 @@ std::vector<ValidationRow> validate_fit(const ModelFit& fit,
   for (const auto& s : samples) {
     // Validation compares with measured values only: no flooring, no flagged samples.
     if (s.overload || s.masked || s.below_floor || !(s.value > 0.0)) continue;
+    // A reading within 3 sigma of zero (noise past a lobe's cutoff, where the model is 0) has no
+    // meaningful logarithm or ratio: it would swamp both metrics.
+    if (s.value < 3.0 * s.sigma) continue;
     if (o.side && s.side != *o.side) continue;
     auto g = std::find_if(groups.begin(), groups.end(), [&](const Group& x) {
       return x.row.side == s.side &&

@@ -601,3 +601,26 @@ TEST(Fit, WrongFamilyRunningRoughIsRefusedAtTheBound) {
   EXPECT_EQ(*bounded.best, Distribution::ggx);
   EXPECT_NEAR(bounded.fits[1].alpha, 0.553, 0.02 * 0.553);
 }
+
+// Past the cutoff the model is exactly 0; readings there that goniod did not flag (noise just
+// above zero) must not dominate the validation metrics with the logarithm of zero.
+TEST(Fit, ValidationIgnoresReadingsConsistentWithZero) {
+  const ga::Microfacet<double> truth{Distribution::ggx, 0.394};
+  auto data = synthesize(truth, paper_sweep());
+  int unflagged = 0;
+  for (auto& s : data) {
+    if (!s.below_floor) continue;
+    s.below_floor = false;  // as if the floor had not caught them
+    s.value = 2.0 * s.sigma;
+    ++unflagged;
+  }
+  ASSERT_GT(unflagged, 10);
+  ga::FitOptions options;
+  options.models = {Distribution::ggx};
+  const auto report = ga::fit(data, options);
+  ASSERT_FALSE(report.refusal) << *report.refusal;
+  for (const auto& row : report.validation.at(0)) {
+    EXPECT_LT(row.log_rms, 0.05) << row.incidence / kDeg;
+    EXPECT_LT(row.median_relative_error, 0.05) << row.incidence / kDeg;
+  }
+}

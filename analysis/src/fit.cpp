@@ -666,7 +666,9 @@ std::vector<ValidationRow> validate_fit(const ModelFit& fit,
       g = groups.end() - 1;
     }
     const double f = predict(fit, s);
-    g->log_err.push_back(detail::safe_log(f) - std::log(s.value));
+    // A prediction below the reading's uncertainty (0 past the model's cutoff, where the cone still
+    // sees a sliver of lobe) counts as that uncertainty: log(0) would say nothing but "huge".
+    g->log_err.push_back(std::log(std::max(f, s.sigma)) - std::log(s.value));
     g->rel_err.push_back(std::abs(f / s.value - 1.0));
   }
   std::vector<ValidationRow> rows;

@@ -624,3 +624,28 @@ TEST(Fit, ValidationIgnoresReadingsConsistentWithZero) {
     EXPECT_LT(row.median_relative_error, 0.05) << row.incidence / kDeg;
   }
 }
+
+// A reading well above zero where the fitted model is exactly 0 (past its cutoff) is a real
+// miss, but a bounded one: the log error is taken against the reading's uncertainty, not log(0).
+TEST(Fit, ValidationBoundsTheLogErrorWhereTheModelIsZero) {
+  const ga::Microfacet<double> truth{Distribution::ggx, 0.394};
+  auto data = synthesize(truth, paper_sweep());
+  int planted = 0;
+  for (auto& s : data) {
+    if (!s.below_floor || s.incidence != 80.0 * kDeg || planted >= 2) continue;
+    if (ga::bsdf(truth, s.wi, s.wo, s.eta_i, s.eta_t) != 0.0) continue;  // past the cutoff only
+    s.below_floor = false;
+    s.sigma = 1e-6;
+    s.value = 10.0 * s.sigma;  // significant, yet the model says 0 there
+    ++planted;
+  }
+  ASSERT_EQ(planted, 2);
+  ga::FitOptions options;
+  options.models = {Distribution::ggx};
+  const auto report = ga::fit(data, options);
+  ASSERT_FALSE(report.refusal) << *report.refusal;
+  for (const auto& row : report.validation.at(0)) {
+    EXPECT_TRUE(std::isfinite(row.log_rms));
+    EXPECT_LT(row.log_rms, 1.0) << row.incidence / kDeg;  // log(10) at worst, diluted by the rest
+  }
+}

@@ -101,6 +101,10 @@ CREATE TABLE fits (
 
 struct Store::Impl {
   sqlite3* db = nullptr;
+  // Closed here, so a constructor that throws (a database from a newer goniod) closes it too.
+  ~Impl() {
+    if (db) sqlite3_close_v2(db);
+  }
   // One connection shared by the engine and the API threads: a transaction must not interleave
   // with another thread's statements, so every public method holds this.
   mutable std::mutex mutex;
@@ -235,9 +239,7 @@ Store::Store(const std::string& path) : impl_(std::make_unique<Impl>()) {
   }
 }
 
-Store::~Store() {
-  if (impl_ && impl_->db) sqlite3_close_v2(impl_->db);
-}
+Store::~Store() = default;  // Impl closes the connection
 
 
 

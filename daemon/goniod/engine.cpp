@@ -596,10 +596,7 @@ void Engine::run_one(std::int64_t run_id) {
       return;
     }
     bool retaken = resumed;
-    // The reference and the dark are taken together, whenever either's count comes due.
-    int reference_every = 0;
-    for (int n : {plan.reference_every, plan.dark_every})
-      if (n > 0) reference_every = reference_every == 0 ? n : std::min(reference_every, n);
+    const int reference_every = plan.reference_interval();
     double settle = 0, window = 0;
     for (const auto& a : rig_.axes) {
       settle = std::max(settle, a.settle);

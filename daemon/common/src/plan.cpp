@@ -381,9 +381,7 @@ SweepEstimate estimate(const Plan& plan, const gp::Rig& rig, const std::vector<S
   // monitor's dark likewise, then the monitor's reading (one auto-range step up from range 0:
   // a discarded reading and a settle); each range switch settles; the arm detector's next reading
   // ranges up again from range 0.
-  int every = 0;
-  for (int n : {plan.reference_every, plan.dark_every})
-    if (n > 0) every = every == 0 ? n : std::min(every, n);
+  const int every = plan.reference_interval();
   if (measured > 0) {
     const int count = 1 + (every > 0 ? (measured - 1) / every : 0);
     const double darks = std::max(plan.repeats, 5) * integration;

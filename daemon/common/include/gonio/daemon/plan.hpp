@@ -2,6 +2,7 @@
 // the rig before anything moves, expanded into points and ordered to minimise motion time.
 #pragma once
 
+#include <algorithm>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -56,6 +57,15 @@ struct Plan {
   bool refuse_blocked = false;  // blocked = "refuse" instead of "mask"
   FitOnCompletion fit;
   std::string source_name;
+
+  // Measured points between references: goniod takes the dark and the reference together,
+  // whenever either count comes due (0: only at the start). The engine and the estimate share it.
+  int reference_interval() const {
+    int every = 0;
+    for (int n : {reference_every, dark_every})
+      if (n > 0) every = every == 0 ? n : std::min(every, n);
+    return every;
+  }
 };
 
 // Parses a plan; lit_from and isotropic default to the rig's [sample]. Throws PlanError.

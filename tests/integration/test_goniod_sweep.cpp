@@ -73,7 +73,7 @@ TEST_F(GoniodSweep, CompletesWithExactlyThePlannedPoints) {
 
 // Normal incidence against the aperture-averaged model, inside the transmitted lobe (model > 0).
 // Beyond the single-scattering cutoff (n cos theta_o < 1, theta_o > 48.5 deg for n = 1.51) the
-// model is exactly 0; see DISABLED_BeyondTheTransmissionCutoffNothingIsMeasured.
+// model is exactly 0; see BeyondTheTransmissionCutoffNothingIsMeasured.
 void compare_normal_incidence(const SweepResult& r, bool inside_lobe) {
   ASSERT_TRUE(r.completed) << r.failure;
   ga::ApertureOptions aperture;

@@ -108,19 +108,36 @@ EngineStatus Engine::status() const {
   return s;
 }
 
-void Engine::event(std::int64_t run_id, const std::string& kind, const std::string& message,
-                   const std::string& data_json) {
+namespace {
+daemon::EventRecord make_event(std::int64_t run_id, const std::string& kind, const std::string& message,
+                               const std::string& data_json) {
   daemon::EventRecord e;
   e.run_id = run_id;
   e.kind = kind;
   e.message = message;
   e.data_json = data_json;
   e.at = daemon::utc_timestamp();  // the store stamps its own copy; the live stream needs one too
+  return e;
+}
+}  // namespace
+
+void Engine::event(std::int64_t run_id, const std::string& kind, const std::string& message,
+                   const std::string& data_json) {
+  auto e = make_event(run_id, kind, message, data_json);
   try {
     e.id = store_.append_event(e);
   } catch (const daemon::StoreError&) {
     // A full disk must not hide the event from live subscribers; the log shows the gap.
   }
+  if (events_) events_(e);
+}
+
+void Engine::change_state(std::int64_t run_id, daemon::RunState state, const std::string& reason,
+                          const std::string& kind, const std::string& message, const std::string& data_json,
+                          const std::function<void(EngineStatus&)>& status_change) {
+  auto e = make_event(run_id, kind, message, data_json);
+  e.id = store_.set_state(run_id, state, reason, &e);  // throws before anything is published
+  if (status_change) set_status(status_change);       // /v1/status agrees before the event is out
   if (events_) events_(e);
 }
 
@@ -164,8 +181,8 @@ std::string Engine::pause(std::int64_t run_id) {
   const auto run = store_.run(run_id);
   if (!run) return "no run " + std::to_string(run_id);
   if (run->state == RunState::queued) {
-    store_.set_state(run_id, RunState::paused, "paused by the operator before it started");
-    event(run_id, "state", "paused", json{{"state", "paused"}}.dump());
+    change_state(run_id, RunState::paused, "paused by the operator before it started", "state", "paused",
+                 json{{"state", "paused"}}.dump());
     return {};
   }
   if (run->state != RunState::running)
@@ -191,7 +208,7 @@ std::string Engine::resume(std::int64_t run_id) {
     return "run " + std::to_string(run_id) + " is " + daemon::to_string(run->state) +
            ": only a paused or suspended run can be resumed";
   try {
-    store_.set_state(run_id, RunState::running, "");
+    change_state(run_id, RunState::running, "", "command", "resume", json{{"state", "running"}}.dump());
   } catch (const daemon::StoreError& e) {
     return std::string("cannot write to the database: ") + e.what() +
            " - free disk space or fix the database, then resume again";
@@ -199,10 +216,6 @@ std::string Engine::resume(std::int64_t run_id) {
   {
     std::lock_guard lock(mutex_);
     held_.erase(run_id);
-  }
-  event(run_id, "command", "resume", json{{"state", "running"}}.dump());
-  {
-    std::lock_guard lock(mutex_);
     estop_ = false;
     status_.estopped = false;
   }
@@ -230,8 +243,8 @@ std::string Engine::abort(std::int64_t run_id) {
     }
   }
   if (!active) {
-    store_.set_state(run_id, RunState::aborted, "aborted by the operator");
-    event(run_id, "state", "aborted", json{{"state", "aborted"}}.dump());
+    change_state(run_id, RunState::aborted, "aborted by the operator", "state", "aborted",
+                 json{{"state", "aborted"}}.dump());
   }
   wake_.notify_all();
   return {};
@@ -271,7 +284,11 @@ void Engine::hold(std::int64_t run_id, const std::string& reason) {
 
 void Engine::suspend(std::int64_t run_id, RunState state, const std::string& reason) {
   try {
-    store_.set_state(run_id, state, reason);
+    change_state(run_id, state, reason, "state", std::string(daemon::to_string(state)) + ": " + reason,
+                 json{{"state", daemon::to_string(state)}, {"reason", reason}}.dump(), [&](EngineStatus& s) {
+                   s.state = daemon::to_string(state);
+                   s.reason = reason;
+                 });
   } catch (const daemon::StoreError& e) {
     // The database cannot take the state either (disk full): hold the run in memory so it is not
     // picked again, and say so; resume writes the state once the database can be written.
@@ -280,12 +297,6 @@ void Engine::suspend(std::int64_t run_id, RunState state, const std::string& rea
     event(run_id, "state", "suspended: " + reason, json{{"state", "suspended"}, {"reason", reason}}.dump());
     return;
   }
-  set_status([&](EngineStatus& s) {
-    s.state = daemon::to_string(state);
-    s.reason = reason;
-  });
-  event(run_id, "state", std::string(daemon::to_string(state)) + ": " + reason,
-        json{{"state", daemon::to_string(state)}, {"reason", reason}}.dump());
 }
 
 void Engine::worker() {
@@ -553,8 +564,7 @@ void Engine::run_one(std::int64_t run_id) {
   }
   const bool resumed = run->state == RunState::running && run->cursor > 0;
   if (run->state == RunState::queued) {
-    store_.set_state(run_id, RunState::running, "");
-    event(run_id, "state", "running", json{{"state", "running"}}.dump());
+    change_state(run_id, RunState::running, "", "state", "running", json{{"state", "running"}}.dump());
   }
   const auto points = store_.planned_points(run_id);
   const double started_at = rig_now();
@@ -756,10 +766,9 @@ void Engine::run_one(std::int64_t run_id) {
       });
       if (events_) events_(stored);
     }
-    store_.set_state(run_id, RunState::completed, "");
-    set_status([](EngineStatus& x) { x.state = "idle"; x.estimated_left = 0; });
-    event(run_id, "state", "completed",
-          json{{"state", "completed"}, {"rig_time", rig_now() - started_at}}.dump());
+    change_state(run_id, RunState::completed, "", "state", "completed",
+                 json{{"state", "completed"}, {"rig_time", rig_now() - started_at}}.dump(),
+                 [](EngineStatus& x) { x.state = "idle"; x.estimated_left = 0; });
   } catch (const Interrupted&) {
     Command command;
     bool stopping;
@@ -774,9 +783,8 @@ void Engine::run_one(std::int64_t run_id) {
               "emergency stop: every axis was stopped; resume re-homes the axes and re-takes the point");
     } else if (command == Command::abort) {
       for (size_t k = 0; k < hardware_.axis_count(); ++k) (void)hardware_.axis(k).stop();
-      store_.set_state(run_id, RunState::aborted, "aborted by the operator");
-      set_status([](EngineStatus& x) { x.state = "idle"; });
-      event(run_id, "state", "aborted", json{{"state", "aborted"}}.dump());
+      change_state(run_id, RunState::aborted, "aborted by the operator", "state", "aborted",
+                   json{{"state", "aborted"}}.dump(), [](EngineStatus& x) { x.state = "idle"; });
     } else if (command == Command::pause) {
       suspend(run_id, RunState::paused, "paused by the operator; resume to continue at the next point");
     } else if (stopping) {

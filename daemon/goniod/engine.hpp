@@ -85,6 +85,10 @@ class Engine {
   void set_status(const std::function<void(EngineStatus&)>& change);
   void event(std::int64_t run_id, const std::string& kind, const std::string& message,
              const std::string& data_json = "{}");
+  // The run's new state and the event announcing it, in one transaction; throws StoreError.
+  void change_state(std::int64_t run_id, daemon::RunState state, const std::string& reason,
+                    const std::string& kind, const std::string& message, const std::string& data_json,
+                    const std::function<void(EngineStatus&)>& status_change = {});
 
   double rig_now() const;               // rig seconds since the engine started
   void rig_sleep(double rig_seconds);   // interruptible; throws Interrupted

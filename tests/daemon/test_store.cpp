@@ -120,6 +120,23 @@ TEST_F(StoreTest, SampleAndItsEventCommitTogether) {
   EXPECT_EQ(store.commit_sample(sample(id, 1), 2), 0);
 }
 
+// A state change and the event announcing it commit together, so a reader that sees a run
+// `completed` also sees its `completed` event (CI once counted the events in between).
+TEST_F(StoreTest, StateAndItsEventCommitTogether) {
+  gd::Store store(path_);
+  const auto id = store.create_run(plan(2));
+  const gd::EventRecord completed{0, id, "", "state", "completed", R"({"state":"completed"})"};
+  const std::int64_t event_id = store.set_state(id, gd::RunState::completed, "", &completed);
+  EXPECT_GT(event_id, 0);
+  EXPECT_EQ(store.run(id)->state, gd::RunState::completed);
+  ASSERT_EQ(store.events(id).size(), 1u);
+  EXPECT_EQ(store.events(id).at(0).id, event_id);
+  const gd::EventRecord orphan{0, id + 1, "", "state", "aborted", "{}"};
+  EXPECT_THROW(store.set_state(id + 1, gd::RunState::aborted, "no such run", &orphan), gd::StoreError);
+  EXPECT_TRUE(store.events(id + 1).empty());  // the refused state took its event with it
+  EXPECT_EQ(store.set_state(id, gd::RunState::completed, ""), 0);
+}
+
 TEST_F(StoreTest, SampleForAnUnplannedPointIsRefused) {
   gd::Store store(path_);
   const auto id = store.create_run(plan(2));

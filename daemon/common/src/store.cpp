@@ -186,6 +186,15 @@ struct Store::Impl {
     bool done_ = false;
   };
 
+  // The one INSERT into the append-only log; callers hold the mutex (and maybe a transaction).
+  std::int64_t insert_event(const EventRecord& e) {
+    Statement s(*this, "INSERT INTO events (run_id, kind, message, data_json) VALUES (?,?,?,?)");
+    s.bind(1, e.run_id).bind(2, e.kind).bind(3, e.message);
+    s.bind(4, e.data_json.empty() ? std::string("{}") : e.data_json);
+    s.step("append event");
+    return sqlite3_last_insert_rowid(db);
+  }
+
   int user_version() const {
     Statement s(*this, "PRAGMA user_version");
     s.step("read schema version");
@@ -348,15 +357,22 @@ std::vector<PlannedPoint> Store::planned_points(std::int64_t run_id) const {
   return out;
 }
 
-void Store::set_state(std::int64_t run_id, RunState state, const std::string& reason) {
+std::int64_t Store::set_state(std::int64_t run_id, RunState state, const std::string& reason,
+                              const EventRecord* event) {
   std::lock_guard lock(impl_->mutex);
-  Impl::Statement s(*impl_,
-                    "UPDATE runs SET state = ?, reason = ?, "
-                    "updated_at = strftime('%Y-%m-%dT%H:%M:%fZ','now') WHERE id = ?");
-  s.bind(1, std::string(to_string(state))).bind(2, reason).bind(3, run_id);
-  s.step("set run state");
-  if (sqlite3_changes(impl_->db) != 1)
-    throw StoreError("set state of run " + std::to_string(run_id), SQLITE_NOTFOUND, "no such run");
+  Impl::Transaction tx(*impl_);
+  {
+    Impl::Statement s(*impl_,
+                      "UPDATE runs SET state = ?, reason = ?, "
+                      "updated_at = strftime('%Y-%m-%dT%H:%M:%fZ','now') WHERE id = ?");
+    s.bind(1, std::string(to_string(state))).bind(2, reason).bind(3, run_id);
+    s.step("set run state");
+    if (sqlite3_changes(impl_->db) != 1)
+      throw StoreError("set state of run " + std::to_string(run_id), SQLITE_NOTFOUND, "no such run");
+  }
+  const std::int64_t event_id = event ? impl_->insert_event(*event) : 0;
+  tx.commit();
+  return event_id;
 }
 
 std::int64_t Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor,
@@ -383,14 +399,7 @@ std::int64_t Store::commit_sample(const SampleRecord& x, std::int64_t next_curso
     c.bind(1, next_cursor).bind(2, x.run_id);
     c.step("advance run cursor");
   }
-  std::int64_t event_id = 0;
-  if (event) {
-    Impl::Statement e(*impl_, "INSERT INTO events (run_id, kind, message, data_json) VALUES (?,?,?,?)");
-    e.bind(1, event->run_id).bind(2, event->kind).bind(3, event->message);
-    e.bind(4, event->data_json.empty() ? std::string("{}") : event->data_json);
-    e.step("append event");
-    event_id = sqlite3_last_insert_rowid(impl_->db);
-  }
+  const std::int64_t event_id = event ? impl_->insert_event(*event) : 0;
   tx.commit();
   return event_id;
 }
@@ -465,10 +474,7 @@ std::vector<ReferenceRecord> Store::references(std::int64_t run_id) const {
 
 std::int64_t Store::append_event(const EventRecord& e) {
   std::lock_guard lock(impl_->mutex);
-  Impl::Statement s(*impl_, "INSERT INTO events (run_id, kind, message, data_json) VALUES (?,?,?,?)");
-  s.bind(1, e.run_id).bind(2, e.kind).bind(3, e.message).bind(4, e.data_json.empty() ? std::string("{}") : e.data_json);
-  s.step("append event");
-  return sqlite3_last_insert_rowid(impl_->db);
+  return impl_->insert_event(e);
 }
 
 std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_id) const {

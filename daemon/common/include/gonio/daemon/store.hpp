@@ -144,7 +144,10 @@ class Store {
   std::optional<RunRecord> run(std::int64_t id) const;
   std::vector<RunRecord> runs() const;
   std::vector<PlannedPoint> planned_points(std::int64_t run_id) const;
-  void set_state(std::int64_t run_id, RunState state, const std::string& reason);
+  // With `event`, the state and the event announcing it commit together (a reader that sees the
+  // new state sees its event too); the event's id is returned, else 0.
+  std::int64_t set_state(std::int64_t run_id, RunState state, const std::string& reason,
+                         const EventRecord* event = nullptr);
 
   // Stores a sample and advances the run's cursor past it, atomically. A second sample for the
   // same point throws StoreError with duplicate() true and changes nothing.

@@ -44,6 +44,7 @@ ga::AxisAngles axes_from_json(const std::string& text) {
 std::string EngineOptions::validate() const {
   if (!(time_scale > 0 && time_scale <= 1e4)) return "time scale must be in (0, 10000]";
   if (!(poll_interval > 0)) return "poll interval must be > 0";
+  if (!(supervise_interval >= poll_interval)) return "supervise interval must be at least the poll interval";
   if (!(move_timeout > 0) || !(home_timeout > 0)) return "timeouts must be > 0";
   return {};
 }
@@ -499,11 +500,34 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
 }
 
 gd::Status Engine::start_move(const ga::AxisAngles& target) {
+  motion_.resize(hardware_.axis_count());
   for (size_t k = 0; k < hardware_.axis_count(); ++k) {
     const double angle = daemon::axis_angle(target, hardware_.axis_config(k).role);
+    AxisMotion& m = motion_[k];
+    m.legs.clear();  // not known until it is commanded: polled at the poll interval
     if (auto st = hardware_.axis(k).move_to(angle); !st) return st;
+    if (std::isfinite(m.position)) m.legs = daemon::axis_leg_times(hardware_.axis_config(k), m.position, angle);
+    m.leg = 0;
+    m.leg_started = rig_now();
+    if (m.seen) m.seen = *m.seen + 1;  // the driver counts this move's first leg
   }
   return gd::ok_status();
+}
+
+double Engine::next_poll_delay() const {
+  // Until the first moving axis's leg is due to end, poll only to supervise; from then on (and
+  // for any axis whose legs are not known, or that is late) at the poll interval.
+  const double poll = std::max(options_.poll_interval, 0.001 * options_.time_scale);
+  const double now = rig_now();
+  double delay = std::max(options_.supervise_interval, poll);
+  for (const AxisMotion& m : motion_) {
+    if (m.legs.empty()) continue;  // stays, or not known
+    if (m.leg >= m.legs.size()) return poll;
+    delay = std::min(delay, m.leg_started + m.legs[m.leg] - now);
+  }
+  if (motion_.empty() || std::all_of(motion_.begin(), motion_.end(), [](const AxisMotion& m) { return m.legs.empty(); }))
+    return poll;
+  return std::max(delay, poll);
 }
 
 gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& position_error,
@@ -513,9 +537,19 @@ gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& positi
     bool done = true;
     json readback;
     position_error = 0;
+    motion_.resize(hardware_.axis_count());
     for (size_t k = 0; k < hardware_.axis_count(); ++k) {
       auto state = hardware_.axis(k).poll();
       if (!state) return state.error();
+      AxisMotion& m = motion_[k];
+      m.position = state->position;
+      // A new leg started in this poll (the driver chains the backlash approach after the take-up).
+      if (m.seen && state->legs_started != *m.seen && !m.legs.empty()) {
+        ++m.leg;
+        m.leg_started = rig_now();
+      }
+      m.seen = state->legs_started;
+      if (!state->moving && state->in_position) m.legs.clear();  // arrived: no more to predict
       const auto& config = hardware_.axis_config(k);
       if (!state->homed) {
         homed_ = false;
@@ -541,15 +575,9 @@ gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& positi
     }
     if (rig_now() > deadline)
       return error_of(gd::ErrorKind::timeout, "axes did not reach their targets in time", true);
-    // Poll period: the controller is moving; interruptible so an abort or pause lands at once.
-    rig_sleep(std::max(options_.poll_interval, 0.001 * options_.time_scale));
+    // Interruptible, so an abort or pause lands at once.
+    rig_sleep(next_poll_delay());
   }
-}
-
-bool Engine::wait_for_resume(std::int64_t run_id) {
-  // The worker loop picks the run again when its state returns to running.
-  (void)run_id;
-  return true;
 }
 
 void Engine::run_one(std::int64_t run_id) {

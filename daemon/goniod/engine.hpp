@@ -5,6 +5,7 @@
 #pragma once
 
 #include <atomic>
+#include <cmath>
 #include <condition_variable>
 #include <cstdint>
 #include <functional>
@@ -13,6 +14,7 @@
 #include <optional>
 #include <string>
 #include <thread>
+#include <vector>
 
 #include "gonio/analysis/reduction.hpp"
 #include "gonio/daemon/plan.hpp"
@@ -23,7 +25,10 @@ namespace gonio::goniod {
 
 struct EngineOptions {
   double time_scale = 1.0;      // rig seconds per wall second: 1 on hardware, gonio-sim's --time-scale
-  double poll_interval = 0.01;  // rig seconds between axis polls while moving
+  double poll_interval = 0.01;  // rig seconds between axis polls near a leg's predicted end
+  // Rig seconds between polls while every moving axis is predicted to be mid-leg: a stall or a
+  // limit trip is seen within this; the emergency stop does not wait for a poll.
+  double supervise_interval = 0.1;
   double move_timeout = 120.0;  // rig seconds a single move may take before it counts as stalled
   double home_timeout = 300.0;  // rig seconds for homing every axis
   std::string validate() const;
@@ -80,7 +85,6 @@ class Engine {
 
   void worker();
   void run_one(std::int64_t run_id);
-  bool wait_for_resume(std::int64_t run_id);  // false: aborted or shutting down
   void suspend(std::int64_t run_id, daemon::RunState state, const std::string& reason);
   void set_status(const std::function<void(EngineStatus&)>& change);
   void event(std::int64_t run_id, const std::string& kind, const std::string& message,
@@ -134,11 +138,20 @@ class Engine {
   EngineStatus status_;
   Command command_ = Command::none;
   std::int64_t command_run_ = 0;
-  bool resume_requested_ = false;
   bool shutdown_ = false;
   std::atomic<bool> estop_{false};
   bool connected_ = false;
   bool homed_ = false;  // since start, the last controller fault or emergency stop
+  // The move under way, axis by axis, to time the polls by its trapezoids (worker thread only).
+  struct AxisMotion {
+    std::vector<double> legs;             // seconds of each leg (plan.hpp axis_leg_times)
+    std::size_t leg = 0;                  // the leg under way
+    double leg_started = 0;               // rig time it was commanded
+    std::optional<std::uint32_t> seen;    // the driver's legs_started at the last poll
+    double position = std::nan("");       // last polled position, radians (NaN: not known)
+  };
+  std::vector<AxisMotion> motion_;
+  double next_poll_delay() const;  // rig seconds to the next poll of the move under way
   std::map<std::int64_t, std::string> held_;  // runs suspended in memory only (store unwritable)
   std::thread thread_;
 };

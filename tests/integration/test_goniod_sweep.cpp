@@ -179,9 +179,14 @@ reference_every = 5
   const double measured = final_line.at("detector_last_reply").get<double>() - log.front().rig_time;
   std::printf("rig time: estimated %.2f s, measured %.2f s (%lld points, %+.1f %%)\n", estimate, measured,
               static_cast<long long>(points), 100.0 * (estimate / measured - 1.0));
+  const auto requests = final_line.at("modbus").at("requests").get<double>();
+  std::printf("modbus requests: %.0f (%.1f per point)\n", requests, requests / static_cast<double>(points));
   RecordProperty("estimated_rig_time", std::to_string(estimate));
   RecordProperty("measured_rig_time", std::to_string(measured));
   EXPECT_NEAR(estimate, measured, 0.05 * measured);
+  // The polls of a move are timed by its trapezoids (engine.cpp, next_poll_delay): polling every
+  // 0.01 s throughout each move made 209 requests per point in this plan, timed polling 63.
+  EXPECT_LT(requests / static_cast<double>(points), 100.0) << "axes polled throughout their moves";
 }
 
 }  // namespace

@@ -316,21 +316,22 @@ double trapezoid_time(double distance, double speed, double acceleration) {
   return 2.0 * std::sqrt(distance / acceleration);
 }
 
+std::vector<double> axis_leg_times(const gp::AxisConfig& axis, double from, double to) {
+  if (from == to) return {};
+  const double side = axis.backlash_side == gp::BacklashSide::below ? 1.0 : -1.0;
+  if ((to - from) * side > 0 || axis.backlash == 0)
+    return {trapezoid_time(to - from, axis.speed, axis.acceleration)};
+  // Arriving against the take-up side: overshoot past the target, then approach it.
+  const double pre = std::clamp(to - side * axis.backlash, axis.soft_limits.min, axis.soft_limits.max);
+  return {trapezoid_time(pre - from, axis.speed, axis.acceleration),
+          trapezoid_time(to - pre, axis.speed, axis.acceleration)};
+}
+
 double move_time(const gp::Rig& rig, const ga::AxisAngles& from, const ga::AxisAngles& to) {
   double slowest = 0;
   for (const gp::AxisConfig& axis : rig.axes) {
-    const double a = axis_angle(from, axis.role), b = axis_angle(to, axis.role);
-    if (a == b) continue;
-    const double side = axis.backlash_side == gp::BacklashSide::below ? 1.0 : -1.0;
-    double t;
-    if ((b - a) * side > 0 || axis.backlash == 0) {
-      t = trapezoid_time(b - a, axis.speed, axis.acceleration);
-    } else {
-      // Arriving against the take-up side: overshoot past the target, then approach it.
-      const double pre = std::clamp(b - side * axis.backlash, axis.soft_limits.min, axis.soft_limits.max);
-      t = trapezoid_time(pre - a, axis.speed, axis.acceleration) +
-          trapezoid_time(b - pre, axis.speed, axis.acceleration);
-    }
+    double t = 0;
+    for (double leg : axis_leg_times(axis, axis_angle(from, axis.role), axis_angle(to, axis.role))) t += leg;
     slowest = std::max(slowest, t);
   }
   return slowest;
@@ -338,17 +339,13 @@ double move_time(const gp::Rig& rig, const ga::AxisAngles& from, const ga::AxisA
 
 namespace {
 
-// One axis's share of a move as goniod drives it: the legs (a take-up leg first when it arrives
-// against its backlash side) and the poll that notices each leg's end, half a period late on
-// average (the take-up's end starts the final leg; the final leg's end ends the move).
+// One axis's share of a move as goniod drives it: its legs and the poll that notices each leg's
+// end, half a period late on average (the take-up's end starts the final leg; the final leg's end
+// ends the move).
 double polled_axis_time(const gp::AxisConfig& axis, double a, double b, double poll) {
-  if (a == b) return 0;
-  const double side = axis.backlash_side == gp::BacklashSide::below ? 1.0 : -1.0;
-  if ((b - a) * side > 0 || axis.backlash == 0)
-    return trapezoid_time(b - a, axis.speed, axis.acceleration) + 0.5 * poll;
-  const double pre = std::clamp(b - side * axis.backlash, axis.soft_limits.min, axis.soft_limits.max);
-  return trapezoid_time(pre - a, axis.speed, axis.acceleration) +
-         trapezoid_time(b - pre, axis.speed, axis.acceleration) + poll;
+  double t = 0;
+  for (double leg : axis_leg_times(axis, a, b)) t += leg + 0.5 * poll;
+  return t;
 }
 
 }  // namespace

@@ -160,6 +160,7 @@ Status ModbusAxis::start_leg(std::int32_t steps) {
   const auto words = encode_i32(steps, profile_.word_order);
   if (auto st = link_->write_registers(unit_, profile_.target, words); !st) return st;
   if (auto st = command(ControlCode::move, "move"); !st) return st;
+  ++legs_started_;
   return ok_status();
 }
 
@@ -247,6 +248,7 @@ Result<AxisState> ModbusAxis::poll() {
       d.state.in_position = false;
     }
   }
+  d.state.legs_started = legs_started_;
   last_ = d;
   return d.state;
 }

@@ -114,12 +114,14 @@ TEST_P(ModbusSim, ConfigureHomeMoveWithBacklash) {
   auto s = rig.settle();
   EXPECT_TRUE(s.in_position);
   EXPECT_NEAR(s.position, 10.0 * kDeg, 0.006 * kDeg);
+  EXPECT_EQ(s.legs_started, 1u);
   ASSERT_TRUE(rig.driver->move_to(2.0 * kDeg).ok());  // from above: take-up leg first
   s = rig.settle();
   EXPECT_TRUE(s.in_position);
   EXPECT_NEAR(s.position, 2.0 * kDeg, 0.006 * kDeg);
   EXPECT_NEAR(rig.axis.state().target, 2.0, 1e-9);
   EXPECT_EQ(rig.axis.state().move_count, 3);  // one leg, then two
+  EXPECT_EQ(s.legs_started, 3u);              // what goniod times its polls by
   EXPECT_EQ(rig.link->stats().failures, 0u);
 }
 

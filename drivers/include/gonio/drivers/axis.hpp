@@ -21,6 +21,9 @@ struct AxisState {
   bool in_position = false;
   bool homed = false;
   AxisFaults faults;
+  // Legs commanded since the driver was made (a backlash take-up and its final approach count
+  // apart): a caller timing its polls sees from a change that a new leg started in this poll.
+  std::uint32_t legs_started = 0;
 };
 
 struct AxisSettings {

@@ -74,6 +74,7 @@ class ModbusAxis final : public Axis {
   std::optional<ControllerIdentity> identity_;
   DecodedStatus last_;
   Leg leg_ = Leg::idle;
+  std::uint32_t legs_started_ = 0;
   std::int32_t final_target_ = 0;
   std::int32_t soft_min_steps_ = 0, soft_max_steps_ = 0, backlash_steps_ = 0;
 };

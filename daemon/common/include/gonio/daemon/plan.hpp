@@ -113,6 +113,11 @@ ExpandedPlan expand_plan(const Plan& plan, const protocol::Rig& rig,
 // Seconds a move of `distance` takes on a trapezoidal (or triangular) velocity profile.
 double trapezoid_time(double distance, double speed, double acceleration);
 
+// The legs goniod's axis driver makes for one axis from `from` to `to` (radians), each leg's
+// trapezoid seconds: the take-up leg first when it arrives against its backlash side (the
+// overshoot clamped to the soft limits), then the approach. Empty when the axis stays.
+std::vector<double> axis_leg_times(const protocol::AxisConfig& axis, double from, double to);
+
 // Motion model the planner and the estimate share: all axes start together; a move takes its
 // slowest axis's time; an axis arriving against its backlash side first overshoots by its
 // backlash (clamped to the soft limits) and then approaches, which costs a second short move.

@@ -5,6 +5,7 @@
 #include <cmath>
 #include <ctime>
 #include <numbers>
+#include <set>
 #include <stdexcept>
 
 #include "gonio/daemon/fit_input.hpp"
@@ -71,10 +72,58 @@ Fitter::Fitter(daemon::Store& store, Publish publish, std::string software_versi
 Fitter::~Fitter() { stop(); }
 
 void Fitter::start() {
+  std::vector<std::int64_t> owed;
+  try {
+    owed = runs_owing_plan_fits();
+  } catch (const std::exception& e) {
+    spdlog::warn("fitter: cannot look for fits owed since goniod last stopped: {}", e.what());
+  }
   std::lock_guard lock(mutex_);
   if (thread_.joinable()) return;
   stopping_ = false;
+  for (std::int64_t run_id : owed) {
+    emit(run_id, "fit owed since goniod last stopped: queued", json{{"state", "queued"}, {"origin", "plan"}});
+    // A backlog from the last shutdown: queued past max_queued_, which bounds what clients add.
+    queue_.push_back(Job{next_job_++, run_id, std::nullopt});
+  }
   thread_ = std::thread([this] { worker(); });
+}
+
+std::vector<std::int64_t> Fitter::runs_owing_plan_fits() {
+  std::vector<std::int64_t> owed;
+  for (const daemon::RunRecord& run : store_.runs()) {
+    if (run.state != daemon::RunState::completed) continue;
+    const auto requests = plan_fit_requests(run.id);
+    if (!requests || requests->empty()) continue;
+    const auto settled = settled_plan_fits(run.id);
+    for (const json& request : *requests)
+      if (!settled.count(request.dump())) {
+        owed.push_back(run.id);
+        break;
+      }
+  }
+  return owed;
+}
+
+std::optional<std::vector<json>> Fitter::plan_fit_requests(std::int64_t run_id) {
+  const auto run = store_.run(run_id);
+  if (!run) return std::nullopt;
+  const protocol::Rig rig = protocol::parse_rig(run->rig_toml, "run " + std::to_string(run_id) + " rig snapshot");
+  const daemon::Plan plan = daemon::parse_plan(run->plan_toml, run->plan_name + ".toml", rig);
+  if (!plan.fit.requested) return std::vector<json>{};
+  return fit_requests_for_plan(plan.fit, plan.incidences);
+}
+
+std::set<std::string> Fitter::settled_plan_fits(std::int64_t run_id) {
+  // A plan fit that ended (done or failed) carries its request in the event; it is not repeated.
+  std::set<std::string> settled;
+  for (const daemon::EventRecord& e : store_.events(run_id, 0, "fit")) {
+    const json data = json::parse(e.data_json, nullptr, false);
+    if (!data.is_object() || data.value("origin", "") != "plan" || !data.contains("request")) continue;
+    const std::string state = data.value("state", "");
+    if (state == "done" || state == "failed") settled.insert(data["request"].dump());
+  }
+  return settled;
 }
 
 void Fitter::stop() {
@@ -148,20 +197,18 @@ void Fitter::worker() {
 }
 
 void Fitter::run_plan_fits(const Job& job) {
-  const auto run = store_.run(job.run_id);
-  if (!run) return;
-  daemon::Plan plan;
+  std::optional<std::vector<json>> requests;
   try {
-    const protocol::Rig rig = protocol::parse_rig(run->rig_toml, "run " + std::to_string(job.run_id) + " rig snapshot");
-    plan = daemon::parse_plan(run->plan_toml, run->plan_name + ".toml", rig);
+    requests = plan_fit_requests(job.run_id);
   } catch (const std::exception& e) {
     emit(job.run_id, std::string("fit failed: the stored plan or rig no longer parses: ") + e.what(),
          json{{"state", "failed"}, {"origin", "plan"}, {"reason", e.what()}});
     return;
   }
-  if (!plan.fit.requested) return;
-  for (const json& request : fit_requests_for_plan(plan.fit, plan.incidences))
-    run_fit(job.run_id, request, "the plan's [fit]");
+  if (!requests) return;
+  const auto settled = settled_plan_fits(job.run_id);  // a restart after some of them ran
+  for (const json& request : *requests)
+    if (!settled.count(request.dump())) run_fit(job.run_id, request, "the plan's [fit]");
 }
 
 Fitter::Outcome Fitter::run_fit(std::int64_t run_id, const json& request, const std::string& origin) {
@@ -177,6 +224,7 @@ Fitter::Outcome Fitter::run_fit(std::int64_t run_id, const json& request, const 
     json data = best_of(result.is_object() ? result.value("report", json::object()) : json::object());
     data["state"] = "done";
     data["origin"] = source;
+    data["request"] = request;
     data["fit_id"] = fit.record.id;
     data["seconds"] = std::chrono::duration<double>(std::chrono::steady_clock::now() - started).count();
     std::string message = "fit " + std::to_string(fit.record.id) + " done";
@@ -199,7 +247,8 @@ Fitter::Outcome Fitter::run_fit(std::int64_t run_id, const json& request, const 
     out.error = std::string("the fit failed: ") + e.what() + " (goniod keeps running; see its log)";
   }
   if (out.status != Outcome::Status::done)
-    emit(run_id, "fit failed: " + out.error, json{{"state", "failed"}, {"origin", source}, {"reason", out.error}});
+    emit(run_id, "fit failed: " + out.error,
+         json{{"state", "failed"}, {"origin", source}, {"reason", out.error}, {"request", request}});
   return out;
 }
 

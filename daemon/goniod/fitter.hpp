@@ -13,6 +13,7 @@
 #include <mutex>
 #include <nlohmann/json.hpp>
 #include <optional>
+#include <set>
 #include <string>
 #include <thread>
 #include <vector>
@@ -38,8 +39,11 @@ class Fitter {
   Fitter(const Fitter&) = delete;
   Fitter& operator=(const Fitter&) = delete;
 
+  // Starts the worker, first queueing the plan fits owed by completed runs (goniod stopped
+  // before it ran them): nothing a plan asked for is lost to a restart.
   void start();
-  // Finishes the fit in hand (Ceres cannot be interrupted) and drops the queued ones.
+  // Finishes the fit in hand (Ceres cannot be interrupted) and drops the queued ones; start()
+  // on the same database queues them again.
   void stop();
 
   struct Outcome {
@@ -66,7 +70,12 @@ class Fitter {
     std::optional<nlohmann::json> request;  // nullopt: the plan's [fit] of a completed run
   };
   void worker();
-  void run_plan_fits(const Job& job);
+  void run_plan_fits(const Job& job);  // the plan's fits not yet done or failed
+  std::vector<std::int64_t> runs_owing_plan_fits();
+  // The plan's [fit] requests; empty without [fit], nullopt without the run. Throws when the
+  // stored plan or rig no longer parses.
+  std::optional<std::vector<nlohmann::json>> plan_fit_requests(std::int64_t run_id);
+  std::set<std::string> settled_plan_fits(std::int64_t run_id);  // requests (dumped) that ended
   Outcome run_fit(std::int64_t run_id, const nlohmann::json& request, const std::string& origin);
   void emit(std::int64_t run_id, const std::string& message, const nlohmann::json& data);
   std::optional<std::int64_t> enqueue(std::int64_t run_id, std::optional<nlohmann::json> request);

@@ -17,7 +17,8 @@ endif()
 if(TARGET integration_test_api_auth)
   target_link_libraries(integration_test_api_auth PRIVATE PkgConfig::HTTPLIB SQLite::SQLite3)
 endif()
-# Additive: the fit-on-completion test reads the live event stream.
+# Additive: the fit-on-completion test reads the live event stream and writes a run the way a
+# killed goniod leaves it.
 if(TARGET integration_test_fit_on_completion)
-  target_link_libraries(integration_test_fit_on_completion PRIVATE PkgConfig::HTTPLIB)
+  target_link_libraries(integration_test_fit_on_completion PRIVATE PkgConfig::HTTPLIB gonio_daemon_common)
 endif()

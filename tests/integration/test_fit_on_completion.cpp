@@ -1,14 +1,17 @@
 // Issue 6, "driven by goniod": a plan with a [fit] table is fitted by goniod's fitter when its run
 // completes. The stored fit carries the plan's settings (models, incidence, point model), the
 // live event stream shows "fit" events (started, then done with the best model and its alpha,
-// matching the stored report), and a plan without [fit] gets no fit.
+// matching the stored report), and a plan without [fit] gets no fit. A fit owed when goniod
+// stopped is run when it starts again, and a settled one is not repeated.
 #include <gtest/gtest.h>
 #include <httplib.h>
 
+#include <chrono>
 #include <string>
 #include <vector>
 
 #include "e2e.hpp"
+#include "gonio/daemon/store.hpp"
 
 namespace gonio::test {
 namespace {
@@ -24,6 +27,8 @@ std::vector<json> stream_until(const SimulatedRig& rig, std::int64_t run, const 
   std::string buffer;
   std::vector<json> seen;
   bool found = false;
+  // Keep-alive comments keep the stream open for ever: a deadline ends a wait for what never comes.
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(90);
   client.Get("/v1/events?after=0", [&](const char* data, size_t length) {
     buffer.append(data, length);
     size_t end;
@@ -37,7 +42,7 @@ std::vector<json> stream_until(const SimulatedRig& rig, std::int64_t run, const 
       seen.push_back(e);
       if (e["data"].value("state", "") == state) found = true;
     }
-    return !found;  // false ends the stream
+    return !found && std::chrono::steady_clock::now() < deadline;  // false ends the stream
   });
   EXPECT_TRUE(found) << "no '" << kind << "' event with state " << state << " for run " << run;
   return seen;
@@ -97,6 +102,66 @@ TEST(FitOnCompletion, APlanWithAFitTableIsFittedWhenItsRunCompletes) {
   EXPECT_TRUE(rig.get("/v1/runs/" + std::to_string(without) + "/fits").second.at("fits").empty());
   std::printf("run %lld fitted on completion: best %s, alpha %.4f (truth %.3f)\n", static_cast<long long>(run),
               report["best"].get<std::string>().c_str(), alpha, rig.options().alpha);
+}
+
+// goniod stopped (or was killed) after a run completed but before its plan's [fit] ran: the next
+// goniod on that database runs it; once it is done, further restarts leave it alone.
+TEST(FitOnCompletion, AFitOwedWhenGoniodStoppedRunsAtTheNextStart) {
+  SimulatedRig rig;
+  const std::string with_fit = plan_text("quick-normal.toml") + "\n[fit]\nmodels = [\"ggx\"]\n";
+  const std::int64_t first = submit(rig, with_fit, "quick-normal-fit.toml");
+  ASSERT_GT(first, 0);
+  rig.wait_for_run_state(first, {"completed"}, 60);
+  stream_until(rig, first, "fit", "done");
+  rig.stop_goniod();
+
+  // A copy of that run, completed with its samples but never fitted: what a goniod killed
+  // between the completion and the fit leaves behind.
+  std::int64_t owed = 0;
+  {
+    daemon::Store store(rig.db_file());
+    const auto run = store.run(first);
+    ASSERT_TRUE(run.has_value());
+    daemon::NewRun copy;
+    copy.plan_name = run->plan_name;
+    copy.plan_toml = run->plan_toml;
+    copy.rig_toml = run->rig_toml;
+    copy.sample_json = run->sample_json;
+    copy.software_version = run->software_version;
+    copy.estimated_rig_time = run->estimated_rig_time;
+    copy.points = store.planned_points(first);
+    owed = store.create_run(copy);
+    std::int64_t cursor = 0;
+    for (daemon::SampleRecord s : store.samples(first)) {
+      s.run_id = owed;
+      store.commit_sample(s, ++cursor);
+    }
+    store.set_state(owed, daemon::RunState::completed, "");
+  }
+  rig.restart_goniod();
+  const auto events = stream_until(rig, owed, "fit", "done");
+  ASSERT_FALSE(events.empty());
+  EXPECT_EQ(events.front()["data"].value("state", ""), "queued") << events.front().dump();
+  EXPECT_EQ(events.back()["data"].value("origin", ""), "plan") << events.back().dump();
+  const auto fits_of = [&](std::int64_t run) {
+    return rig.get("/v1/runs/" + std::to_string(run) + "/fits").second.at("fits");
+  };
+  ASSERT_EQ(fits_of(owed).size(), 1u);
+  // The same samples, the same settings: the same alpha as the fit done on completion.
+  const auto alpha_of = [](const json& fit) { return fit.at("report").at("fits").at(0).value("alpha", -1.0); };
+  EXPECT_NEAR(alpha_of(fits_of(owed)[0]), alpha_of(fits_of(first)[0]), 1e-9);
+
+  // Settled: another restart queues nothing, and no run gets a second fit.
+  rig.restart_goniod();
+  const std::int64_t marker = submit(rig, plan_text("quick-normal.toml"), "quick-normal.toml");
+  rig.wait_for_run_state(marker, {"completed"}, 60);
+  auto [st, history] = rig.get("/v1/runs/" + std::to_string(owed) + "/events");
+  int queued = 0;
+  for (const auto& e : history.at("events"))
+    queued += e.value("kind", "") == "fit" && e["data"].value("state", "") == "queued";
+  EXPECT_EQ(queued, 1) << history.dump();
+  EXPECT_EQ(fits_of(first).size(), 1u);
+  EXPECT_EQ(fits_of(owed).size(), 1u);
 }
 
 // POST /v1/runs/{id}/fits runs on the fitter too; its answer is still the stored fit (201), and

@@ -477,12 +477,13 @@ std::int64_t Store::append_event(const EventRecord& e) {
   return impl_->insert_event(e);
 }
 
-std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_id) const {
+std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_id,
+                                      const std::string& kind) const {
   std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
                     "SELECT id, run_id, at, kind, message, data_json FROM events "
-                    "WHERE run_id = ? AND id > ? ORDER BY id");
-  s.bind(1, run_id).bind(2, after_id);
+                    "WHERE run_id = ? AND id > ? AND (? = '' OR kind = ?) ORDER BY id");
+  s.bind(1, run_id).bind(2, after_id).bind(3, kind).bind(4, kind);
   std::vector<EventRecord> out;
   while (s.step("list events")) {
     EventRecord e;

@@ -161,7 +161,9 @@ class Store {
   std::vector<ReferenceRecord> references(std::int64_t run_id) const;
 
   std::int64_t append_event(const EventRecord& event);  // append-only
-  std::vector<EventRecord> events(std::int64_t run_id, std::int64_t after_id = 0) const;
+  // The run's events after `after_id`, in order; of one kind only when `kind` is not empty.
+  std::vector<EventRecord> events(std::int64_t run_id, std::int64_t after_id = 0,
+                                  const std::string& kind = "") const;
 
   std::int64_t add_fit(const FitRecord& fit);
   std::vector<FitRecord> fits(std::int64_t run_id) const;

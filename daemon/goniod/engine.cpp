@@ -220,6 +220,7 @@ std::string Engine::resume(std::int64_t run_id) {
     estop_ = false;
     status_.estopped = false;
   }
+  hardware_.release_emergency_stop();
   wake_.notify_all();
   return {};
 }
@@ -611,6 +612,7 @@ void Engine::run_one(std::int64_t run_id) {
 
   try {
     if (auto st = prepare_hardware(run_id); !st) {
+      check_interrupt();  // homing refused or cancelled by an emergency stop: a pause
       distrust(st.error());
       suspend(run_id, RunState::suspended, st.error().describe());
       return;
@@ -694,6 +696,8 @@ void Engine::run_one(std::int64_t run_id) {
           }
           st = r.error();
         }
+        // Axes refuse motion after an emergency stop: that is a pause (Interrupted), not a fault.
+        check_interrupt();
         distrust(st.error());
         if (!st.error().retryable || retries >= plan.retries) {
           suspend(run_id, RunState::suspended,
@@ -706,6 +710,7 @@ void Engine::run_one(std::int64_t run_id) {
               json{{"point", idx}, {"retry", retries}}.dump());
         if (!homed_ || !connected_) {
           if (auto h = prepare_hardware(run_id); !h) {
+            check_interrupt();
             suspend(run_id, RunState::suspended, h.error().describe());
             return;
           }

@@ -141,7 +141,8 @@ class Engine {
   bool shutdown_ = false;
   std::atomic<bool> estop_{false};
   bool connected_ = false;
-  bool homed_ = false;  // since start, the last controller fault or emergency stop
+  // Since start, the last controller fault or emergency stop (cleared by the API's thread too).
+  std::atomic<bool> homed_{false};
   // The move under way, axis by axis, to time the polls by its trapezoids (worker thread only).
   struct AxisMotion {
     std::vector<double> legs;             // seconds of each leg (plan.hpp axis_leg_times)

@@ -192,6 +192,11 @@ Status Hardware::emergency_stop() {
   return result;
 }
 
+void Hardware::release_emergency_stop() {
+  for (auto& axis : axes_)
+    if (axis) axis->release_emergency_stop();
+}
+
 std::string Hardware::describe_axis(size_t k) const {
   const gp::AxisConfig& c = rig_.axes[k];
   return c.name + " (unit " + std::to_string(c.unit) + ", " + c.endpoint + ")";

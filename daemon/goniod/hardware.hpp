@@ -40,7 +40,10 @@ class Hardware {
 
   // CONTROL = 5 on every axis, each attempted even if another fails. Thread-safe against a
   // move in progress: each link serialises requests, so this lands within one request time.
+  // Every axis then refuses motion (homing included) until release_emergency_stop(), which the
+  // operator's resume calls.
   Status emergency_stop();
+  void release_emergency_stop();
 
   // "sample (unit 1, tcp 127.0.0.1:15020)": for messages.
   std::string describe_axis(std::size_t k) const;

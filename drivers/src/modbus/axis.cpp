@@ -2,6 +2,7 @@
 #include <cmath>
 #include <cstdio>
 #include <limits>
+#include <mutex>
 #include <numbers>
 
 #include "gonio/drivers/modbus_axis.hpp"
@@ -109,6 +110,7 @@ Status ModbusAxis::command(ControlCode code, const char* what) {
 }
 
 Status ModbusAxis::configure(const AxisSettings& settings) {
+  std::lock_guard lock(mutex_);
   if (!link_) return make_error(ErrorKind::invalid_argument, "ModbusAxis has no link");
   if (auto why = validate(settings, profile_); !why.empty()) {
     return make_error(ErrorKind::invalid_argument,
@@ -165,6 +167,8 @@ Status ModbusAxis::start_leg(std::int32_t steps) {
 }
 
 Status ModbusAxis::move_to(double target) {
+  std::lock_guard lock(mutex_);
+  if (estopped_) return estop_refusal("move_to");
   if (!configured_) {
     return make_error(ErrorKind::invalid_argument,
                       "move_to on " + where() + " before configure(): configure the axis first");
@@ -210,6 +214,7 @@ Status ModbusAxis::move_to(double target) {
 }
 
 Result<AxisState> ModbusAxis::poll() {
+  std::lock_guard lock(mutex_);
   auto block = link_->read_registers(unit_, profile_.poll_block_start(),
                                      profile_.poll_block_count());
   if (!block) {
@@ -254,16 +259,34 @@ Result<AxisState> ModbusAxis::poll() {
 }
 
 Status ModbusAxis::home() {
+  std::lock_guard lock(mutex_);
+  if (estopped_) return estop_refusal("home");
   leg_ = Leg::idle;
   return command(ControlCode::home, "home");
 }
 
+DeviceError ModbusAxis::estop_refusal(const char* what) const {
+  return make_error(ErrorKind::device_fault,
+                    std::string(what) + " on " + where() +
+                        " refused: an emergency stop holds this axis until it is released (resume the run)");
+}
+
+void ModbusAxis::release_emergency_stop() {
+  std::lock_guard lock(mutex_);
+  estopped_ = false;
+}
+
 Status ModbusAxis::stop() {
+  std::lock_guard lock(mutex_);
   leg_ = Leg::idle;
   return command(ControlCode::stop, "stop");
 }
 
 Status ModbusAxis::emergency_stop() {
+  // Under the lock: a move or a poll that would start a leg finishes first and is stopped by
+  // this, or comes after it and is refused.
+  std::lock_guard lock(mutex_);
+  estopped_ = true;
   leg_ = Leg::idle;
   return command(ControlCode::emergency_stop, "emergency stop");
 }

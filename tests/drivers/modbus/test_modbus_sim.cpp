@@ -2,8 +2,10 @@
 // with each Modbus and axis fault kind of the fault script.
 #include <gtest/gtest.h>
 
+#include <atomic>
 #include <chrono>
 #include <numbers>
+#include <thread>
 
 #include "gonio/drivers/modbus_axis.hpp"
 #include "gonio/sim/axis_model.hpp"
@@ -206,6 +208,46 @@ TEST_P(ModbusSim, LimitTripStopsTheAxisAndIsReported) {
   EXPECT_FALSE(s.moving);
   EXPECT_TRUE(s.faults.limit);
   EXPECT_FALSE(s.in_position);
+}
+
+// An emergency stop from another thread while the driver moves and chains backlash legs: once
+// emergency_stop() has returned, no move reaches the controller (the sim counts every move), and
+// move_to and home are refused until the stop is released.
+TEST_P(ModbusSim, EmergencyStopFromAnotherThreadHoldsTheAxis) {
+  SimRig rig(GetParam());
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  ASSERT_TRUE(rig.driver->clear_faults().ok());
+  ASSERT_TRUE(rig.driver->home().ok());
+  rig.settle();
+  for (int round = 0; round < 12; ++round) {
+    // Alternately up and down: every second move takes a take-up leg that poll() chains.
+    const double target = (round % 2 ? 1.0 : 3.0) * kDeg;
+    ASSERT_TRUE(rig.driver->move_to(target).ok()) << "round " << round;
+    std::atomic<bool> stopped{false};
+    std::thread mover([&] {
+      while (!stopped) {
+        auto r = rig.driver->poll();
+        if (!r.ok() || !r->moving) break;
+      }
+    });
+    // A different moment of the move each round (its own wall time: the sim runs 200 times fast).
+    std::this_thread::sleep_for(std::chrono::microseconds(50 * round));
+    ASSERT_TRUE(rig.driver->emergency_stop().ok());
+    const auto moves = rig.axis.state().move_count;
+    stopped = true;
+    mover.join();
+    for (int k = 0; k < 5; ++k) ASSERT_TRUE(rig.driver->poll().ok());
+    EXPECT_EQ(rig.axis.state().move_count, moves) << "a leg was commanded after the emergency stop";
+    auto refused = rig.driver->move_to(2.0 * kDeg);
+    ASSERT_FALSE(refused.ok());
+    EXPECT_NE(refused.error().message.find("emergency stop"), std::string::npos) << refused.error().message;
+    EXPECT_FALSE(rig.driver->home().ok());
+    EXPECT_EQ(rig.axis.state().move_count, moves);
+    rig.driver->release_emergency_stop();
+    ASSERT_TRUE(rig.driver->clear_faults().ok());
+  }
+  ASSERT_TRUE(rig.driver->move_to(2.0 * kDeg).ok());
+  EXPECT_TRUE(rig.settle().in_position);
 }
 
 INSTANTIATE_TEST_SUITE_P(TcpAndRtu, ModbusSim, ::testing::Values(false, true),

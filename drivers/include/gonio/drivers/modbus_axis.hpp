@@ -6,6 +6,7 @@
 
 #include <cstdint>
 #include <memory>
+#include <mutex>
 #include <optional>
 #include <string>
 
@@ -39,7 +40,10 @@ class ModbusAxis final : public Axis {
   Status stop() override;                  // CONTROL = 3 (decelerate); abandons a take-up
   Result<AxisState> poll() override;       // one read of STATUS..POSITION; drives the legs
 
-  Status emergency_stop();  // CONTROL = 5: immediate, no ramp
+  // CONTROL = 5: immediate, no ramp. Safe from another thread while moves and polls run; the
+  // axis then refuses move_to and home until release_emergency_stop() (the operator's resume).
+  Status emergency_stop();
+  void release_emergency_stop();
   Status clear_faults();    // CONTROL = 4: also clears the rebooted bit
 
   // Valid after a successful configure().
@@ -50,7 +54,10 @@ class ModbusAxis final : public Axis {
   const DecodedStatus& last_status() const { return last_; }
   const AxisSettings& settings() const { return settings_; }
   int unit() const { return unit_; }
-  bool move_in_progress() const { return leg_ != Leg::idle; }
+  bool move_in_progress() const {
+    std::lock_guard lock(mutex_);
+    return leg_ != Leg::idle;
+  }
 
   // Pure backlash planning in steps. `from` is where the axis is now; soft limits are given in
   // steps already rounded inward. side = +1: arrive moving up (from below); -1: moving down.
@@ -64,6 +71,7 @@ class ModbusAxis final : public Axis {
   enum class Leg { idle, take_up, final };
   Status command(ControlCode code, const char* what);
   Status start_leg(std::int32_t steps);
+  DeviceError estop_refusal(const char* what) const;
   std::string where() const;  // "unit 2 (tcp 127.0.0.1:15020)"
 
   std::shared_ptr<ModbusLink> link_;
@@ -75,6 +83,10 @@ class ModbusAxis final : public Axis {
   DecodedStatus last_;
   Leg leg_ = Leg::idle;
   std::uint32_t legs_started_ = 0;
+  bool estopped_ = false;
+  // Guards the legs and the latch: emergency_stop comes from the API's thread while the run
+  // engine moves and polls on its own.
+  mutable std::mutex mutex_;
   std::int32_t final_target_ = 0;
   std::int32_t soft_min_steps_ = 0, soft_max_steps_ = 0, backlash_steps_ = 0;
 };

@@ -2,9 +2,11 @@
 // against the rig before any motion, and the planner's order and estimate.
 #include <gtest/gtest.h>
 
+#include <array>
 #include <cmath>
 #include <fstream>
 #include <map>
+#include <numbers>
 #include <sstream>
 
 #include "gonio/daemon/plan.hpp"
@@ -206,7 +208,7 @@ TEST(Plan, FullHemisphereOrderBeatsTheNestedLoopAndNearsTheBound) {
   const gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/out-of-plane.toml");
   const gd::Plan plan = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/full-hemisphere.toml", rig);
   const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
-  ASSERT_GT(expanded.points.size(), 500u);
+  ASSERT_GT(expanded.points.size(), 400u);
   const auto nested_points = gd::nested_loop_order(expanded.points);
   const auto naive = gd::estimate(plan, rig, nested_points);
   // The same points: every (theta_i, phi_o, theta_o) once in both orders.
@@ -218,7 +220,8 @@ TEST(Plan, FullHemisphereOrderBeatsTheNestedLoopAndNearsTheBound) {
   };
   EXPECT_EQ(keys(expanded.points), keys(nested_points));
   EXPECT_EQ(expanded.estimate.integration, naive.integration);
-  EXPECT_LT(expanded.estimate.motion, 0.8 * naive.motion);
+  // 0.82 with the isotropic symmetry drop (462 points; 0.73 of 1056 points before it).
+  EXPECT_LT(expanded.estimate.motion, 0.85 * naive.motion);
   double bound = 0;
   for (const auto& b : expanded.points) {
     if (b.masked) continue;
@@ -231,6 +234,57 @@ TEST(Plan, FullHemisphereOrderBeatsTheNestedLoopAndNearsTheBound) {
   EXPECT_LT(expanded.estimate.motion, 1.25 * bound);
   std::printf("full hemisphere: motion %.1f s planner, %.1f s nested loop, %.1f s lower bound; total %.1f s vs %.1f s\n",
               expanded.estimate.motion, naive.motion, bound, expanded.estimate.total(), naive.total());
+}
+
+// Every direction the plan names is measured, once: for an isotropic sample a direction or its
+// mirror image in the plane of incidence (f depends on |phi_o - phi_i|), at normal incidence any
+// azimuth; for an anisotropic one only a direction named twice (-theta_o at phi is theta_o at
+// phi + 180 deg) is dropped.
+TEST(Plan, EachDirectionOrItsMirrorIsMeasuredOnce) {
+  const gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/out-of-plane.toml");
+  gd::Plan plan = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/full-hemisphere.toml", rig);
+  ASSERT_TRUE(plan.isotropic);
+  // Unit vector of a direction in the sample frame, x in the plane of incidence.
+  auto vec = [](double theta, double phi) {
+    return std::array<double, 3>{std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi), std::cos(theta)};
+  };
+  auto same = [](const std::array<double, 3>& a, const std::array<double, 3>& b) {
+    return std::abs(a[0] - b[0]) < 1e-9 && std::abs(a[1] - b[1]) < 1e-9 && std::abs(a[2] - b[2]) < 1e-9;
+  };
+  for (bool isotropic : {true, false}) {
+    plan.isotropic = isotropic;
+    const gd::ExpandedPlan expanded = gd::expand_plan(plan, rig);
+    size_t requested = 0;
+    for (double theta_i : plan.incidences) {
+      std::vector<std::array<double, 3>> kept;
+      for (const auto& p : expanded.points)
+        if (p.point.theta_i == theta_i) kept.push_back(vec(p.point.theta_o, p.point.phi_o));
+      auto covered = [&](const std::array<double, 3>& d) {
+        for (const auto& k : kept) {
+          if (same(k, d)) return true;
+          if (isotropic && same(k, {d[0], -d[1], d[2]})) return true;  // mirror image
+          if (isotropic && theta_i == 0 && std::abs(k[2] - d[2]) < 1e-9) return true;  // any azimuth
+        }
+        return false;
+      };
+      // Never two points for one class.
+      for (size_t a = 0; a < kept.size(); ++a) {
+        const auto saved = kept;
+        kept.erase(kept.begin() + static_cast<long>(a));
+        EXPECT_FALSE(covered(saved[a])) << "theta_i " << theta_i << ": a direction measured twice";
+        kept = saved;
+      }
+      // Every requested direction covered.
+      for (double phi : plan.azimuths)
+        for (double deg = -85; deg <= 85; deg += 5) {
+          ++requested;
+          EXPECT_TRUE(covered(vec(deg * std::numbers::pi / 180, phi))) << "theta_o " << deg << " phi " << phi;
+        }
+    }
+    EXPECT_EQ(expanded.points.size() + static_cast<size_t>(expanded.dropped_by_symmetry), requested);
+    std::printf("%s: %zu points measured for %zu requested\n", isotropic ? "isotropic" : "anisotropic",
+                expanded.points.size(), requested);
+  }
 }
 
 // theta_o = 0 is one direction whatever the azimuth: an out-of-plane sweep measures it once per

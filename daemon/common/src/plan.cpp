@@ -401,6 +401,25 @@ std::vector<SweepPoint> nested_loop_order(std::vector<SweepPoint> points) {
   return points;
 }
 
+namespace {
+
+// The points of one incidence and side that measure the same thing share a class: one direction
+// named twice (theta_o < 0 at phi is |theta_o| at phi + 180 deg; theta_o = 0 at every azimuth),
+// and for an isotropic sample (f depends on |phi_o - phi_i| only) the mirror image in the plane
+// of incidence (phi -> -phi) and, at normal incidence, every azimuth. Keyed to 1e-7 rad.
+std::pair<long long, long long> direction_class(double theta_i, double theta_o, double phi, bool isotropic) {
+  constexpr double kTurn = 2 * ga::kPi;
+  const double theta = std::abs(theta_o);
+  double psi = std::fmod(phi + (theta_o < 0 ? ga::kPi : 0.0), kTurn);  // the direction's azimuth
+  if (psi < 0) psi += kTurn;
+  if (kTurn - psi < 1e-9) psi = 0;
+  if (isotropic) psi = theta_i == 0 ? 0.0 : std::min(psi, kTurn - psi);
+  if (theta < kSameAngle) psi = 0;
+  return {std::llround(theta * 1e7), std::llround(psi * 1e7)};
+}
+
+}  // namespace
+
 ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOptions& estimate_options) {
   const ga::Kinematics kin = kinematics_of(rig);
   ga::InverseOptions inverse;
@@ -449,23 +468,25 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOpt
       for (double v : values)
         if (thetas.empty() || v - thetas.back() > kSameAngle) thetas.push_back(v);
 
-      bool pole_measured = false;  // theta_o = 0 is one direction whatever the azimuth
-      for (double phi : plan.azimuths) {
+      // One point per direction class (direction_class): the first in the order theta_o >= 0
+      // first, then the azimuths as listed, then theta_o ascending.
+      std::map<std::pair<long long, long long>, std::pair<size_t, double>> representative;
+      for (bool negative : {false, true})
+        for (size_t k = 0; k < plan.azimuths.size(); ++k)
+          for (double theta_o : thetas)
+            if ((theta_o < -kSameAngle) == negative)
+              representative.try_emplace(direction_class(theta_i, theta_o, plan.azimuths[k], plan.isotropic),
+                                         k, theta_o);
+      for (size_t k = 0; k < plan.azimuths.size(); ++k) {
+        const double phi = plan.azimuths[k];
         // Resolve each point near the previous one, so a sweep stays on one branch of the arm
         // (detector 180 and -180 are one pose; the next point decides which is nearer).
         ga::InverseOptions along = inverse;
         for (double theta_o : thetas) {
-          // Isotropic sample at normal incidence: f(theta_o) = f(-theta_o), and phi = -phi.
-          if (plan.isotropic && theta_i == 0 && (theta_o < -kSameAngle || phi < 0)) {
+          if (representative.at(direction_class(theta_i, theta_o, phi, plan.isotropic)) !=
+              std::pair<size_t, double>{k, theta_o}) {
             ++out.dropped_by_symmetry;
             continue;
-          }
-          if (std::abs(theta_o) < kSameAngle) {
-            if (pole_measured) {
-              ++out.dropped_by_symmetry;
-              continue;
-            }
-            pole_measured = true;
           }
           SweepPoint sp;
           sp.point = {theta_i, plan.lit_from, theta_o, side, phi, 0.0};

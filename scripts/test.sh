@@ -8,7 +8,7 @@
 #           (target gonio_concurrent_tests, cmake/sanitizers.cmake), those tests
 #   fuzz    every libFuzzer target for a short while (scripts/fuzz.sh --smoke, build-fuzz/)
 #
-# Usage: scripts/test.sh                 the default stages (setup build fuzz) in order; stops at the first failure
+# Usage: scripts/test.sh                 the default stages (setup asan tsan fuzz) in order; stops at the first failure
 #        scripts/test.sh --stage asan    one stage (repeat --stage for several)
 #        scripts/test.sh --from tsan     that stage and the ones after it
 #        scripts/test.sh --list          the stage names
@@ -19,9 +19,11 @@ root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
 
 all_stages=(setup build asan tsan fuzz)
-# What a run without --stage/--from does (CI). asan and tsan join it once each has passed in full
-# from a clean clone (docs/fuzzing.md, "Sanitizers"); until then run them with --stage.
-default_stages=(setup build fuzz)
+# What a run without --stage/--from does (CI): the whole suite once, under ASan + UBSan; the
+# concurrent parts under TSan; the fuzz smoke. The plain -O2 build (stage build, what the demo and
+# the install use) is left to --stage build: a third compile of the tree would take CI past 20
+# minutes on two cores (README.md, "Set-up on Debian 12").
+default_stages=(setup asan tsan fuzz)
 declare -A title=(
   [setup]="install packages (scripts/setup.sh)"
   [build]="normal build (-DGONIO_WERROR=ON) in build/ + whole ctest"
@@ -117,8 +119,10 @@ stage_tsan() {
   local reports=$root/$build/sanitizer-reports
   export TSAN_OPTIONS="halt_on_error=0:second_deadlock_stack=1:history_size=4:suppressions=$root/cmake/sanitizers/tsan.supp:log_path=$reports/tsan"
   local status=0
-  # Only the concurrent tests are built; the others are registered as <target>_NOT_BUILT.
-  run_ctest $build -E '_NOT_BUILT$' || status=$?
+  # Only the concurrent tests are built; the others are registered as <target>_NOT_BUILT. The
+  # rig-time estimate is checked against the wall clock (scale 1), which TSan's slowdown stretches:
+  # it runs in the other stages.
+  run_ctest $build -E '_NOT_BUILT$|^RigTimeEstimate[.]' || status=$?
   check_reports $build || status=1
   unset TSAN_OPTIONS
   return $status

@@ -408,7 +408,9 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     daemon::ExpandedPlan expanded;
     try {
       plan = daemon::parse_plan(submit.plan_toml, name, rig_);
-      expanded = daemon::expand_plan(plan, rig_);
+      daemon::EstimateOptions estimate;
+      estimate.poll_period = engine_.poll_period();  // the poll lag goniod will really have
+      expanded = daemon::expand_plan(plan, rig_, estimate);
     } catch (const daemon::PlanError& e) {
       return send_error(res, gp::ErrorCode::plan_refused, e.what());
     }

@@ -515,10 +515,15 @@ gd::Status Engine::start_move(const ga::AxisAngles& target) {
   return gd::ok_status();
 }
 
+double Engine::poll_period() const {
+  // At least a millisecond of wall time between polls, whatever the simulated clock's speed.
+  return std::max(options_.poll_interval, 0.001 * options_.time_scale);
+}
+
 double Engine::next_poll_delay() const {
   // Until the first moving axis's leg is due to end, poll only to supervise; from then on (and
   // for any axis whose legs are not known, or that is late) at the poll interval.
-  const double poll = std::max(options_.poll_interval, 0.001 * options_.time_scale);
+  const double poll = poll_period();
   const double now = rig_now();
   double delay = std::max(options_.supervise_interval, poll);
   for (const AxisMotion& m : motion_) {

@@ -78,6 +78,8 @@ class Engine {
   void emergency_stop();
 
   EngineStatus status() const;
+  // Rig seconds between the polls near a leg's end: the estimate's poll lag (EstimateOptions).
+  double poll_period() const;
 
  private:
   enum class Command { none, pause, abort };

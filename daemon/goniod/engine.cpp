@@ -429,8 +429,7 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
                     "through the beam monitor; add [monitor] to the rig file",
                     false);
   const double now = rig_now();
-  // Darks: at least 5 readings, so their spread estimates the read noise.
-  const int dark_repeats = std::max(plan.repeats, 5);
+  const int dark_repeats = plan.reference_repeats();
   int range = 0;
   // Darks on the most sensitive range: a coarse range quantises the dark current to zero. The
   // dark is kept in amperes and scaled by each reading's range gain.
@@ -457,7 +456,7 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   auto mdark = read_detector(monitor, dark_repeats, true, rig_.monitor->instrument, mrange);
   if (!mdark) return mdark.error();
   if (auto st = monitor.set_auto_range(true); !st) return st;
-  auto mon = read_detector(monitor, plan.repeats, false, rig_.monitor->instrument, mrange);
+  auto mon = read_detector(monitor, plan.reference_repeats(), false, rig_.monitor->instrument, mrange);
   if (!mon) return mon.error();
   const double ratio = rig_.monitor->ratio;
   ga::Reading ref;

@@ -374,17 +374,17 @@ SweepEstimate estimate(const Plan& plan, const gp::Rig& rig, const std::vector<S
     ++measured;
   }
   // References and darks, as goniod takes them together (at the start, then whenever either's
-  // count comes due): the arm detector's dark on range 0 (max(repeats, 5) readings), the
-  // monitor's dark likewise, then the monitor's reading (one auto-range step up from range 0:
-  // a discarded reading and a settle); each range switch settles; the arm detector's next reading
-  // ranges up again from range 0.
+  // count comes due): the arm detector's dark on range 0 (reference_repeats() readings), the
+  // monitor's dark likewise, then the monitor's reading as many times (one auto-range step up
+  // from range 0: a discarded reading and a settle); each range switch settles; the arm
+  // detector's next reading ranges up again from range 0.
   const int every = plan.reference_interval();
   if (measured > 0) {
     const int count = 1 + (every > 0 ? (measured - 1) / every : 0);
-    const double darks = std::max(plan.repeats, 5) * integration;
+    const double darks = plan.reference_repeats() * integration;
     const double monitor_settle = rig.monitor ? rig.monitor->instrument.range_settle : 0.0;
     const double one = range_settle + darks + (rig.monitor ? monitor_settle + darks : 0.0) +
-                       (rig.monitor ? plan.repeats * integration + integration + monitor_settle : 0.0) +
+                       (rig.monitor ? darks + integration + monitor_settle : 0.0) +
                        integration + range_settle;
     e.references = count * one;
   }

@@ -66,6 +66,9 @@ struct Plan {
       if (n > 0) every = every == 0 ? n : std::min(every, n);
     return every;
   }
+  // Readings of each dark and of the incident reference: every sample shares them, so their
+  // noise does not average down over the sweep; at least 5, so their spread estimates the noise.
+  int reference_repeats() const { return std::max(repeats, 5); }
 };
 
 // Parses a plan; lit_from and isotropic default to the rig's [sample]. Throws PlanError.

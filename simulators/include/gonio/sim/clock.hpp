@@ -20,10 +20,16 @@ class VirtualClock {
     return wall.count() * scale_;
   }
 
-  // Blocks for the wall time that `rig_seconds` of rig time takes.
+  // Blocks for the wall time that `rig_seconds` of rig time takes. The kernel wakes a sleeper
+  // some tens of microseconds late, which at a time scale of 100 is milliseconds of rig time per
+  // reply: the last stretch is spun (yielding), so the simulated latency is the one asked for.
   void sleep_for(double rig_seconds) const {
     if (rig_seconds <= 0) return;
-    std::this_thread::sleep_for(std::chrono::duration<double>(rig_seconds / scale_));
+    using namespace std::chrono;
+    const auto until = steady_clock::now() + duration_cast<steady_clock::duration>(duration<double>(rig_seconds / scale_));
+    constexpr auto kSpin = microseconds(100);
+    if (until - steady_clock::now() > kSpin) std::this_thread::sleep_until(until - kSpin);
+    while (steady_clock::now() < until) std::this_thread::yield();
   }
 
  private:

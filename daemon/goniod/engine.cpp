@@ -429,12 +429,12 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
                     "through the beam monitor; add [monitor] to the rig file",
                     false);
   const double now = rig_now();
-  const int dark_repeats = plan.reference_repeats();
+  const int repeats = plan.reference_repeats();
   int range = 0;
   // Darks on the most sensitive range: a coarse range quantises the dark current to zero. The
   // dark is kept in amperes and scaled by each reading's range gain.
   if (auto st = hardware_.detector().set_range(0); !st) return st;
-  auto dark = read_detector(hardware_.detector(), dark_repeats, true, rig_.detector, range);
+  auto dark = read_detector(hardware_.detector(), repeats, true, rig_.detector, range);
   if (!dark) return dark.error();
   if (auto st = hardware_.detector().set_auto_range(true); !st) return st;
   daemon::ReferenceRecord dr;
@@ -453,10 +453,10 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   gd::Detector& monitor = *hardware_.monitor();
   int mrange = 0;
   if (auto st = monitor.set_range(0); !st) return st;
-  auto mdark = read_detector(monitor, dark_repeats, true, rig_.monitor->instrument, mrange);
+  auto mdark = read_detector(monitor, repeats, true, rig_.monitor->instrument, mrange);
   if (!mdark) return mdark.error();
   if (auto st = monitor.set_auto_range(true); !st) return st;
-  auto mon = read_detector(monitor, plan.reference_repeats(), false, rig_.monitor->instrument, mrange);
+  auto mon = read_detector(monitor, repeats, false, rig_.monitor->instrument, mrange);
   if (!mon) return mon.error();
   const double ratio = rig_.monitor->ratio;
   ga::Reading ref;

@@ -12,8 +12,9 @@
 #        scripts/test.sh --stage asan    one stage (repeat --stage for several)
 #        scripts/test.sh --from tsan     that stage and the ones after it
 #        scripts/test.sh --list          the stage names
-# Environment: GONIO_JOBS (build and ctest jobs, default nproc), GONIO_TEST_TIMEOUT (seconds per
-# test, default 600). --sanitize is kept as the old spelling of --stage asan.
+# Environment: GONIO_JOBS (ctest jobs, default nproc; builds run one more, as a compile waits on
+# the disk now and then), GONIO_TEST_TIMEOUT (seconds per test, default 600). --sanitize is kept
+# as the old spelling of --stage asan.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -32,9 +33,10 @@ declare -A title=(
   [fuzz]="fuzz smoke: every libFuzzer target for a short run (build-fuzz/)"
 )
 jobs=${GONIO_JOBS:-$(nproc)}
+build_jobs=$((jobs + 1))
 timeout=${GONIO_TEST_TIMEOUT:-600}
 
-usage() { sed -n 2,18p "$0" | sed 's/^# \{0,1\}//'; }
+usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the header comment
 known() { [[ " ${all_stages[*]} " == *" $1 "* ]] || { echo "test.sh: no stage '$1' (stages: ${all_stages[*]})" >&2; exit 2; }; }
 
 selected=()
@@ -84,7 +86,7 @@ stage_setup() { bash scripts/setup.sh; }
 
 stage_build() {
   configure build
-  cmake --build build --parallel "$jobs"
+  cmake --build build --parallel "$build_jobs"
   run_ctest build
 }
 
@@ -95,7 +97,7 @@ stage_asan() {
   # verify_asan_link_order=0: umockdev-wrapper preloads libumockdev-preload and the pty tests
   # preload gonio_pty_shim, so libasan cannot come first in those processes' library lists (the
   # build needs it too: gtest_discover_tests runs the USBTMC test under umockdev-wrapper).
-  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build $build --parallel "$jobs"
+  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build $build --parallel "$build_jobs"
   reset_reports $build
   local reports=$root/$build/sanitizer-reports supp=$root/cmake/sanitizers
   export ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:verify_asan_link_order=0:log_path=$reports/asan"
@@ -114,7 +116,7 @@ stage_asan() {
 stage_tsan() {
   local build=build-tsan
   configure $build -DGONIO_TSAN=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"
-  cmake --build $build --parallel "$jobs" --target gonio_concurrent_tests
+  cmake --build $build --parallel "$build_jobs" --target gonio_concurrent_tests
   reset_reports $build
   local reports=$root/$build/sanitizer-reports
   export TSAN_OPTIONS="halt_on_error=0:second_deadlock_stack=1:history_size=4:suppressions=$root/cmake/sanitizers/tsan.supp:log_path=$reports/tsan"
@@ -128,7 +130,7 @@ stage_tsan() {
   return $status
 }
 
-stage_fuzz() { FUZZ_BUILD_JOBS=$jobs bash scripts/fuzz.sh --smoke; }
+stage_fuzz() { FUZZ_BUILD_JOBS=$build_jobs bash scripts/fuzz.sh --smoke; }
 
 declare -A took=()
 summary() {

@@ -2,7 +2,7 @@ file(GLOB GONIO_DAEMON_TESTS CONFIGURE_DEPENDS test_*.cpp)
 foreach(src ${GONIO_DAEMON_TESTS})
   get_filename_component(name ${src} NAME_WE)
   gonio_test(daemon_${name} SOURCES ${src} LIBS gonio_daemon_common gonio_test_support SQLite::SQLite3)
-  add_dependencies(daemon_${name} gonioctl)
+  gonio_test_gonioctl_dependency(daemon_${name} ${src})
   target_compile_definitions(daemon_${name} PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     GONIOCTL_BIN="$<TARGET_FILE:gonioctl>")
 endforeach()

@@ -5,11 +5,7 @@ foreach(src ${GONIO_INTEGRATION_TESTS})
   gonio_test(integration_${name} SOURCES ${src}
     LIBS gonio_test_support gonio_analysis gonio_protocol nlohmann_json::nlohmann_json)
   add_dependencies(integration_${name} goniod gonio-sim)
-  # Only the tests that run gonioctl wait for it (the ThreadSanitizer tree builds no gonioctl).
-  file(READ ${src} text)
-  if(text MATCHES "GONIOCTL_BIN")
-    add_dependencies(integration_${name} gonioctl)
-  endif()
+  gonio_test_gonioctl_dependency(integration_${name} ${src})
   target_compile_definitions(integration_${name} PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     GONIO_SIM_BIN="$<TARGET_FILE:gonio-sim>" GONIOD_BIN="$<TARGET_FILE:goniod>"
     GONIOCTL_BIN="$<TARGET_FILE:gonioctl>")

@@ -29,8 +29,6 @@ endif()
 if(GONIO_TSAN)
   add_compile_options(-fsanitize=thread -fno-omit-frame-pointer)
   add_link_options(-fsanitize=thread)
-  # ThreadSanitizer slows goniod 5 to 15 times: wall-clock bounds in tests stretch by this.
-  add_compile_definitions(GONIO_TIMING_SLOWDOWN=20)
 endif()
 
 find_package(PkgConfig REQUIRED)

@@ -1,14 +1,13 @@
 # The sanitizer builds of scripts/test.sh (docs/testing section of README.md).
 #
-# gonio_concurrent_tests: the test executables that exercise the parts running on several threads,
-# built alone in the ThreadSanitizer tree (-DGONIO_TSAN=ON). They are goniod (engine, API and
-# fitter threads, event stream, store) and gonio-sim (Modbus and detector servers) run as real
-# processes by the integration tests listed below (runs, pause/resume/abort, estop during a move
-# and a commit, requests while a run goes on, fits on completion, kill -9), the Modbus link shared
-# by axes and an estop from another thread (tests/drivers/modbus), gonio-sim's servers in-process
+# gonio_concurrent_tests: what the ThreadSanitizer tree (-DGONIO_TSAN=ON) builds. goniod (engine,
+# API and fitter threads, event stream, store) and gonio-sim (Modbus and detector servers), which
+# the end-to-end tests labelled "concurrent" (tests/CMakeLists.txt) run as real processes, built in
+# the ASan tree; and the tests of the parts that run several threads in one process: the Modbus
+# link shared by axes and an estop from another thread (tests/drivers/modbus), gonio-sim's servers
 # (tests/simulators), the store's writer (daemon_test_store) and the detector over TCP. Every
 # executable in those two folders counts, so a new test file there is covered without an edit
-# here. gonioctl is single-threaded and left out (so are the tests that drive it).
+# here. gonioctl is single-threaded and left out.
 # Every folder CMake has processed, to skip the listed ones that a tree does not have (yet).
 function(gonio_all_subdirs dir out)
   get_property(subdirs DIRECTORY ${dir} PROPERTY SUBDIRECTORIES)
@@ -40,10 +39,7 @@ if((GONIO_SANITIZE OR GONIO_TSAN) AND CMAKE_CXX_COMPILER_ID STREQUAL "GNU")
 endif()
 
 set(GONIO_CONCURRENT_TEST_DIRS tests/drivers/modbus tests/simulators)
-set(GONIO_CONCURRENT_TEST_EXTRA daemon_test_store detector_tcp_test
-  integration_test_goniod_sweep integration_test_goniod_control integration_test_estop_timing
-  integration_test_api_requests integration_test_api_auth integration_test_fit_on_completion
-  integration_test_goniod_crash)
+set(GONIO_CONCURRENT_TEST_EXTRA daemon_test_store detector_tcp_test goniod gonio-sim)
 
 add_custom_target(gonio_concurrent_tests)
 set(GONIO_CONCURRENT_TESTS "")

@@ -91,9 +91,11 @@ stage_build() {
 }
 
 umockdev_tests='^Usbtmc'  # detector_usbtmc_test's cases (Usbtmc/..., UsbtmcDevice.*)
+configure_asan() { configure build-asan -DGONIO_SANITIZE=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"; }
+
 stage_asan() {
   local build=build-asan
-  configure $build -DGONIO_SANITIZE=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"
+  configure_asan
   # verify_asan_link_order=0: umockdev-wrapper preloads libumockdev-preload and the pty tests
   # preload gonio_pty_shim, so libasan cannot come first in those processes' library lists (the
   # build needs it too: gtest_discover_tests runs the USBTMC test under umockdev-wrapper).
@@ -117,14 +119,25 @@ stage_tsan() {
   local build=build-tsan
   configure $build -DGONIO_TSAN=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"
   cmake --build $build --parallel "$build_jobs" --target gonio_concurrent_tests
+  # The end-to-end tests labelled "concurrent" are the ASan tree's executables (built by the asan
+  # stage; here too when it did not run): what they test is the goniod and gonio-sim they start,
+  # here the ThreadSanitizer ones, so the tree is not compiled a third time.
+  configure_asan
+  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build build-asan --parallel "$build_jobs" --target gonio_concurrent_e2e
   reset_reports $build
   local reports=$root/$build/sanitizer-reports
   export TSAN_OPTIONS="halt_on_error=0:second_deadlock_stack=1:history_size=4:suppressions=$root/cmake/sanitizers/tsan.supp:log_path=$reports/tsan"
   local status=0
-  # Only the concurrent tests are built; the others are registered as <target>_NOT_BUILT. The
-  # rig-time estimate is checked against the wall clock (scale 1), which TSan's slowdown stretches:
-  # it runs in the other stages.
-  run_ctest $build -E '_NOT_BUILT$|^RigTimeEstimate[.]' || status=$?
+  # Only the concurrent tests are built; the others are registered as <target>_NOT_BUILT.
+  run_ctest $build -E '_NOT_BUILT$' || status=$?
+  # The rig-time estimate is checked against the wall clock at time scale 1, which TSan's slowdown
+  # stretches: it runs in the other stages. Other wall-clock bounds stretch 20 times.
+  GONIO_TEST_GONIOD=$root/$build/daemon/goniod/goniod GONIO_TEST_GONIO_SIM=$root/$build/simulators/gonio-sim \
+    GONIO_TEST_TIMING_SLOWDOWN=20 \
+    ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:verify_asan_link_order=0:log_path=$reports/asan" \
+    LSAN_OPTIONS="suppressions=$root/cmake/sanitizers/lsan.supp:print_suppressions=0" \
+    UBSAN_OPTIONS="halt_on_error=1:print_stacktrace=1:log_path=$reports/ubsan" \
+    run_ctest build-asan -L concurrent -E '^RigTimeEstimate[.]' || status=$?
   check_reports $build || status=1
   unset TSAN_OPTIONS
   return $status

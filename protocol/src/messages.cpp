@@ -42,12 +42,17 @@ std::optional<ErrorMessage> error_from_json(const nlohmann::json& j) {
   if (!j.is_object() || !j.contains("error") || !j["error"].is_object()) return std::nullopt;
   const auto& e = j["error"];
   ErrorMessage out;
-  const std::string code = e.value("code", "internal");
+  // A field of another type (a reply from something that is not goniod) reads as absent:
+  // value() would throw nlohmann's type_error at whoever reads the reply.
+  auto text = [&](const char* key, const char* otherwise) {
+    return e.contains(key) && e[key].is_string() ? e[key].get<std::string>() : std::string(otherwise);
+  };
+  const std::string code = text("code", "internal");
   for (ErrorCode c : {ErrorCode::bad_request, ErrorCode::unauthorized, ErrorCode::not_found,
                       ErrorCode::method_not_allowed, ErrorCode::conflict, ErrorCode::too_large,
                       ErrorCode::unsupported_media_type, ErrorCode::plan_refused, ErrorCode::internal})
     if (code == to_string(c)) out.code = c;
-  out.message = e.value("message", "");
+  out.message = text("message", "");
   return out;
 }
 

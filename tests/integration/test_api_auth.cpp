@@ -166,7 +166,7 @@ Start start_goniod(const SimulatedRig& rig, const std::string& rig_file, const s
                    std::vector<std::string> extra) {
   static int n = 0;
   const std::string log = rig.dir() + "/goniod-" + std::to_string(++n) + ".log";
-  std::vector<std::string> argv{GONIOD_BIN, "--rig", rig_file, "--db", rig.dir() + "/auth.db",
+  std::vector<std::string> argv{goniod_binary(), "--rig", rig_file, "--db", rig.dir() + "/auth.db",
                                 "--token-file", token_file, "--time-scale", "50"};
   argv.insert(argv.end(), extra.begin(), extra.end());
   ChildProcess goniod(argv, log);

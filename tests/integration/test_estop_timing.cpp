@@ -21,12 +21,6 @@
 namespace gonio::test {
 namespace {
 
-#ifdef GONIO_TIMING_SLOWDOWN
-constexpr double kTimingSlowdown = GONIO_TIMING_SLOWDOWN;  // the ThreadSanitizer tree
-#else
-constexpr double kTimingSlowdown = 1.0;
-#endif
-
 using Clock = std::chrono::steady_clock;
 
 double seconds(Clock::time_point t) { return std::chrono::duration<double>(t.time_since_epoch()).count(); }
@@ -94,7 +88,7 @@ TEST(EstopTiming, EveryAxisStopsWithinOnePollCycleDuringALongMove) {
     ASSERT_TRUE(stop_of.count(a.name)) << "axis " << a.name << " got no stop";
     const double latency = stop_of[a.name].rig_time - sent_rig_lower;  // an upper bound
     worst = std::max(worst, latency);
-    EXPECT_LE(latency, poll_cycle * kTimingSlowdown)
+    EXPECT_LE(latency, poll_cycle * timing_slowdown())  // stretched under ThreadSanitizer
         << "estop reached " << a.name << " " << latency << " rig s after the request";
   }
   // The long move was cut short: its axis came to rest before its target.

@@ -18,6 +18,22 @@
 #endif
 
 namespace gonio::test {
+
+namespace {
+std::string from_environment(const char* name, const char* built) {
+  const char* value = std::getenv(name);
+  return value && *value ? std::string(value) : std::string(built);
+}
+}  // namespace
+
+std::string gonio_sim_binary() { return from_environment("GONIO_TEST_GONIO_SIM", GONIO_SIM_BIN); }
+std::string goniod_binary() { return from_environment("GONIO_TEST_GONIOD", GONIOD_BIN); }
+double timing_slowdown() {
+  const char* value = std::getenv("GONIO_TEST_TIMING_SLOWDOWN");
+  const double x = value ? std::atof(value) : 1.0;
+  return x >= 1.0 ? x : 1.0;
+}
+
 namespace {
 
 constexpr int kReadyTimeoutMs = 20000;  // generous: a loaded CI machine under sanitizers
@@ -117,7 +133,7 @@ SimulatedRig::SimulatedRig(RigOptions options) : options_(std::move(options)) {
   rig += "\n" + options_.extra_rig_toml + "\n";
   write_text_file(source_rig_file(), rig);
 
-  std::vector<std::string> sim_args{GONIO_SIM_BIN, "--rig", source_rig_file(), "--time-scale",
+  std::vector<std::string> sim_args{gonio_sim_binary(), "--rig", source_rig_file(), "--time-scale",
                                     format_number(options_.time_scale), "--write-rig", rig_file(),
                                     "--command-log", command_log(), "--seed",
                                     std::to_string(options_.seed), "--sample-model",
@@ -183,7 +199,7 @@ void SimulatedRig::restart_sim(const std::string& faults_toml) {
   ++sim_restarts_;
   const std::string suffix = std::to_string(sim_restarts_);
   // The resolved rig file names the ports served before: the same endpoints goniod reconnects to.
-  std::vector<std::string> args{GONIO_SIM_BIN, "--rig", rig_file(), "--time-scale",
+  std::vector<std::string> args{gonio_sim_binary(), "--rig", rig_file(), "--time-scale",
                                 format_number(options_.time_scale), "--command-log",
                                 dir_ + "/commands." + suffix + ".csv", "--seed",
                                 std::to_string(options_.seed + static_cast<std::uint64_t>(sim_restarts_)),
@@ -201,7 +217,7 @@ void SimulatedRig::restart_sim(const std::string& faults_toml) {
 
 void SimulatedRig::start_goniod() {
   std::vector<std::string> argv = options_.goniod_wrapper;
-  for (const std::string& word : {std::string(GONIOD_BIN), std::string("--rig"), rig_file(), std::string("--db"),
+  for (const std::string& word : {goniod_binary(), std::string("--rig"), rig_file(), std::string("--db"),
                                   db_file(), std::string("--listen"), std::string("127.0.0.1:0"),
                                   std::string("--token-file"), token_file(), std::string("--time-scale"),
                                   format_number(options_.time_scale)})

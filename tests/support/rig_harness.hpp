@@ -2,7 +2,8 @@
 // end-to-end tests. gonio-sim starts first (it serves the rig and writes the resolved rig file
 // with its real ports), then goniod on that file; both are waited for by their JSON ready lines
 // (never a sleep) and stopped by their pids. Binary paths: the compile definitions GONIO_SIM_BIN,
-// GONIOD_BIN and GONIO_SOURCE_DIR on the test target.
+// GONIOD_BIN and GONIO_SOURCE_DIR on the test target, unless the environment names other builds
+// (gonio_sim_binary, goniod_binary).
 #pragma once
 
 #include <cstdint>
@@ -16,6 +17,14 @@
 #include "child_process.hpp"
 
 namespace gonio::test {
+
+// The gonio-sim and goniod a test runs: this build's, or GONIO_TEST_GONIO_SIM / GONIO_TEST_GONIOD
+// when set (scripts/test.sh's tsan stage runs the end-to-end tests on ThreadSanitizer builds).
+std::string gonio_sim_binary();
+std::string goniod_binary();
+// How many times slower than normal the processes under test run (GONIO_TEST_TIMING_SLOWDOWN,
+// default 1): wall-clock bounds in tests are stretched by it.
+double timing_slowdown();
 
 struct RigOptions {
   double time_scale = 50;            // rig seconds per wall second (both processes)

@@ -1,0 +1,38 @@
+// The protocol's message codec: an error body from anything, goniod or not, decodes without
+// throwing; fields of the wrong type read as absent.
+#include <gtest/gtest.h>
+
+#include <nlohmann/json.hpp>
+
+#include "gonio/protocol/messages.hpp"
+
+namespace gp = gonio::protocol;
+using nlohmann::json;
+
+TEST(ErrorMessage, RoundTripsEveryCode) {
+  for (gp::ErrorCode c : {gp::ErrorCode::bad_request, gp::ErrorCode::unauthorized, gp::ErrorCode::not_found,
+                          gp::ErrorCode::conflict, gp::ErrorCode::plan_refused, gp::ErrorCode::internal}) {
+    const gp::ErrorMessage e{c, "what to do next"};
+    const auto back = gp::error_from_json(gp::to_json(e));
+    ASSERT_TRUE(back.has_value());
+    EXPECT_EQ(back->code, c);
+    EXPECT_EQ(back->message, "what to do next");
+  }
+}
+
+// The fuzz smoke found {"error": {"code": 5555555555554.58}}: value("code", ...) threw
+// nlohmann's type_error (tests/fuzz_regressions/protocol_decoder/error-code-a-number).
+TEST(ErrorMessage, FieldsOfAnotherTypeReadAsAbsent) {
+  for (const char* body : {R"({"error": {"code": 5555555555554.58}})", R"({"error": {"code": null, "message": 7}})",
+                           R"({"error": {"code": ["conflict"], "message": {"a": 1}}})", R"({"error": {}})"}) {
+    SCOPED_TRACE(body);
+    std::optional<gp::ErrorMessage> e;
+    ASSERT_NO_THROW(e = gp::error_from_json(json::parse(body)));
+    ASSERT_TRUE(e.has_value());
+    EXPECT_EQ(e->code, gp::ErrorCode::internal);
+    EXPECT_EQ(e->message, "");
+  }
+  EXPECT_EQ(gp::error_from_json(json::parse(R"({"error": {"code": "conflict", "message": 3}})"))->code,
+            gp::ErrorCode::conflict);
+  EXPECT_FALSE(gp::error_from_json(json::parse(R"({"error": "text"})")).has_value());
+}

@@ -12,9 +12,9 @@
 #        scripts/test.sh --stage asan    one stage (repeat --stage for several)
 #        scripts/test.sh --from tsan     that stage and the ones after it
 #        scripts/test.sh --list          the stage names
-# Environment: GONIO_JOBS (ctest jobs, default nproc; builds run one more, as a compile waits on
-# the disk now and then), GONIO_TEST_TIMEOUT (seconds per test, default 600). --sanitize is kept
-# as the old spelling of --stage asan.
+# Environment: GONIO_JOBS (build and ctest jobs, default nproc; one more build job was not faster
+# on two cores: asan stage 918 s against 849 s), GONIO_TEST_TIMEOUT (seconds per test, default
+# 600). --sanitize is kept as the old spelling of --stage asan.
 set -euo pipefail
 root=$(cd "$(dirname "$0")/.." && pwd)
 cd "$root"
@@ -33,7 +33,7 @@ declare -A title=(
   [fuzz]="fuzz smoke: every libFuzzer target for a short run (build-fuzz/)"
 )
 jobs=${GONIO_JOBS:-$(nproc)}
-build_jobs=$((jobs + 1))
+build_jobs=$jobs
 timeout=${GONIO_TEST_TIMEOUT:-600}
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the header comment

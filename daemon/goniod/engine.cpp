@@ -525,14 +525,14 @@ double Engine::next_poll_delay() const {
   const double poll = poll_period();
   const double now = rig_now();
   double delay = std::max(options_.supervise_interval, poll);
+  bool predicted = false;
   for (const AxisMotion& m : motion_) {
     if (m.legs.empty()) continue;  // stays, or not known
     if (m.leg >= m.legs.size()) return poll;
+    predicted = true;
     delay = std::min(delay, m.leg_started + m.legs[m.leg] - now);
   }
-  if (motion_.empty() || std::all_of(motion_.begin(), motion_.end(), [](const AxisMotion& m) { return m.legs.empty(); }))
-    return poll;
-  return std::max(delay, poll);
+  return predicted ? std::max(delay, poll) : poll;
 }
 
 gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& position_error,

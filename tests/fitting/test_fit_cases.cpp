@@ -112,6 +112,19 @@ void expect_sensible(const analysis::ModelFit& f, double truth, double tolerance
   EXPECT_GT(f.alpha_sigma, 0.0);
 }
 
+// The stored run fitted with GGX alone (`request` adds settings), checked finite and printed as
+// a FITCASE row; the fit is fits.at(0) of its report.
+daemon::StoredFit fit_ggx(const SimulatedRig& rig, std::int64_t run, json request, const char* name, double truth,
+                          Clock::time_point t0) {
+  request["models"] = {"ggx"};
+  daemon::Store store(rig.db_file());
+  daemon::StoredFit fit = daemon::fit_stored_run(store, run, request, "test");
+  expect_finite(fit.report);
+  EXPECT_EQ(fit.report.fits.size(), 1u);
+  row(name, "ggx", truth, fit.report.fits.at(0), fit.report, since(t0));
+  return fit;
+}
+
 TEST(FittingCases, AntiGlareBeckmannApertureAveragedRecoversAlphaPointFitIsBiased) {
   const auto t0 = Clock::now();
   // Beckmann 0.023: the transmitted lobe is about (1 - 1/n) alpha = 0.45 deg wide, the detector
@@ -182,13 +195,8 @@ TEST(FittingCases, NearlySmoothSurfaceConvergesOrRefuses) {
   SimulatedRig rig(sample("ggx", 1e-3));
   PlanSpec plan;
   plan.from = -20, plan.to = 20, plan.step = 2, plan.refine_half_width = 1.5, plan.refine_step = 0.1;
-  const auto run = sweep(rig, plan);
-  daemon::Store store(rig.db_file());
-  const auto fit = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}}, "test");
-  expect_finite(fit.report);
-  ASSERT_EQ(fit.report.fits.size(), 1u);
-  const auto& f = fit.report.fits[0];
-  row("nearly smooth", "ggx", 1e-3, f, fit.report, since(t0));
+  const auto fit = fit_ggx(rig, sweep(rig, plan), json::object(), "nearly smooth", 1e-3, t0);
+  const auto& f = fit.report.fits.at(0);
   // A lobe twenty times narrower than the detector cone: the data barely constrain alpha.
   expect_sensible(f, 1e-3, 0.5);
 }
@@ -198,13 +206,8 @@ TEST(FittingCases, VeryRoughSurfaceConverges) {
   SimulatedRig rig(sample("ggx", 1.0));
   PlanSpec plan;
   plan.refine_half_width = 0;
-  const auto run = sweep(rig, plan);
-  daemon::Store store(rig.db_file());
-  const auto fit = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}}, "test");
-  expect_finite(fit.report);
-  ASSERT_EQ(fit.report.fits.size(), 1u);
-  const auto& f = fit.report.fits[0];
-  row("very rough", "ggx", 1.0, f, fit.report, since(t0));
+  const auto fit = fit_ggx(rig, sweep(rig, plan), json::object(), "very rough", 1.0, t0);
+  const auto& f = fit.report.fits.at(0);
   ASSERT_TRUE(f.ok) << f.refusal;
   expect_sensible(f, 1.0, 0.03);
 }
@@ -218,13 +221,8 @@ TEST(FittingCases, LitFromGlassNearTheCriticalAngle) {
   // the lobe is past the critical angle (totally reflected).
   PlanSpec plan;
   plan.incidence = 40, plan.lit_from = "glass", plan.refine_half_width = 10, plan.refine_step = 1;
-  const auto run = sweep(rig, plan);
-  daemon::Store store(rig.db_file());
-  const auto fit = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}, {"incidence", 40.0}}, "test");
-  expect_finite(fit.report);
-  ASSERT_EQ(fit.report.fits.size(), 1u);
-  const auto& f = fit.report.fits[0];
-  row("glass side, 40 deg", "ggx", 0.394, f, fit.report, since(t0));
+  const auto fit = fit_ggx(rig, sweep(rig, plan), {{"incidence", 40.0}}, "glass side, 40 deg", 0.394, t0);
+  const auto& f = fit.report.fits.at(0);
   ASSERT_TRUE(f.ok) << f.refusal;
   expect_sensible(f, 0.394, 0.03);
 }
@@ -240,15 +238,11 @@ TEST(FittingCases, SaturatedPointsAreLeftOut) {
   SimulatedRig rig(o);
   PlanSpec plan;
   plan.refine_half_width = 10, plan.refine_step = 1;
-  const auto run = sweep(rig, plan);
-  daemon::Store store(rig.db_file());
-  const auto fit = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}}, "test");
+  const auto fit = fit_ggx(rig, sweep(rig, plan), json::object(), "saturated points", 0.394, t0);
   const auto input = json::parse(fit.record.result_json).at("input");
   EXPECT_GT(input.at("overload").get<int>(), 0) << input.dump();
   EXPECT_GT(fit.report.samples_left_out, 0u);
-  expect_finite(fit.report);
   const auto& f = fit.report.fits.at(0);
-  row("saturated points", "ggx", 0.394, f, fit.report, since(t0));
   ASSERT_TRUE(f.ok) << f.refusal;
   EXPECT_NEAR(f.alpha, 0.394, 0.01 * 0.394);
 }
@@ -306,12 +300,8 @@ void few_points_case(const char* name, double step, double tolerance) {
   SimulatedRig rig(sample("ggx", 0.394));
   PlanSpec plan;
   plan.from = -80, plan.to = 80, plan.step = step, plan.refine_half_width = 0;
-  const auto run = sweep(rig, plan);
-  daemon::Store store(rig.db_file());
-  const auto fit = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}}, "test");
-  expect_finite(fit.report);
+  const auto fit = fit_ggx(rig, sweep(rig, plan), json::object(), name, 0.394, t0);
   const auto& f = fit.report.fits.at(0);
-  row(name, "ggx", 0.394, f, fit.report, since(t0));
   std::printf("FITCASE | %s: %zu samples stored, %zu usable; input %s\n", name, fit.report.samples_total,
               fit.report.samples_selected, json::parse(fit.record.result_json).at("input").dump().c_str());
   expect_sensible(f, 0.394, tolerance);

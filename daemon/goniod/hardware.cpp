@@ -44,17 +44,23 @@ std::unique_ptr<gd::LineTransport> make_transport(const gp::DetectorConfig& c) {
   return nullptr;
 }
 
-std::unique_ptr<gd::Detector> make_detector(const gp::DetectorConfig& c) {
-  gd::ScpiDetectorOptions options;
-  options.identity_prefix = c.identity;
-  options.range_settle = c.range_settle;
-  options.timeout = c.timeout;
-  return std::make_unique<gd::ScpiDetector>(make_transport(c), options);
-}
-
 }  // namespace
 
-Hardware::Hardware(const gp::Rig& rig, gd::LogSink log) : rig_(rig) {
+gd::ScpiDetectorOptions detector_options(const gp::DetectorConfig& c, double time_scale) {
+  gd::ScpiDetectorOptions options;
+  options.identity_prefix = c.identity;
+  options.range_settle = c.range_settle / time_scale;
+  options.timeout = c.timeout;  // a wall-clock deadline: a faster clock only answers sooner
+  return options;
+}
+
+namespace {
+std::unique_ptr<gd::Detector> make_detector(const gp::DetectorConfig& c, double time_scale) {
+  return std::make_unique<gd::ScpiDetector>(make_transport(c), detector_options(c, time_scale));
+}
+}  // namespace
+
+Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig_(rig) {
   gm::LinkOptions options;
   options.log = std::move(log);
   // One link per distinct endpoint: axes on one controller box share its connection.
@@ -85,8 +91,8 @@ Hardware::Hardware(const gp::Rig& rig, gd::LogSink log) : rig_(rig) {
     axes_.push_back(links_[index] ? std::make_unique<gm::ModbusAxis>(links_[index], axis.unit, profile)
                                   : nullptr);
   }
-  detector_ = make_detector(rig.detector);
-  if (rig.monitor) monitor_ = make_detector(rig.monitor->instrument);
+  detector_ = make_detector(rig.detector, time_scale);
+  if (rig.monitor) monitor_ = make_detector(rig.monitor->instrument, time_scale);
 }
 
 Status Hardware::connect() {

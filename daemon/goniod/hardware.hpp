@@ -4,6 +4,7 @@
 #pragma once
 
 #include <cstdint>
+#include <functional>
 #include <memory>
 #include <string>
 #include <vector>
@@ -12,18 +13,22 @@
 #include "gonio/drivers/detector.hpp"
 #include "gonio/drivers/modbus_axis.hpp"
 #include "gonio/drivers/modbus_log.hpp"
-
-#include <functional>
+#include "gonio/drivers/scpi_detector.hpp"
 #include "gonio/protocol/rig.hpp"
 
 namespace gonio::goniod {
 
 using drivers::Status;
 
+// The detector driver's options from the rig file. The driver waits in wall seconds; the rig
+// file's settle time is rig seconds, time_scale of them to a wall second.
+drivers::ScpiDetectorOptions detector_options(const protocol::DetectorConfig& c, double time_scale);
+
 class Hardware {
  public:
-  // Creates the drivers; connects nothing yet.
-  explicit Hardware(const protocol::Rig& rig, drivers::LogSink log);
+  // Creates the drivers; connects nothing yet. time_scale: rig seconds per wall second (goniod's
+  // --time-scale, above 1 only on a simulated rig); the rig file's settle times are rig seconds.
+  Hardware(const protocol::Rig& rig, drivers::LogSink log, double time_scale = 1.0);
 
   // Connects every device, configures the axes (speed, acceleration, window, limits, backlash)
   // and checks each identity against the rig file. The error names the device and what to do.

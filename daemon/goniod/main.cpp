@@ -176,7 +176,7 @@ int main(int argc, char** argv) {
         case gonio::drivers::LogLevel::warning: spdlog::warn("{}", m); break;
         case gonio::drivers::LogLevel::error: spdlog::error("{}", m); break;
       }
-    });
+    }, time_scale);
     gonio::goniod::EventHub hub;
     auto publish = [&hub](const gonio::daemon::EventRecord& e) {
       spdlog::info("run {}: {}: {}", e.run_id, e.kind, e.message);

@@ -520,8 +520,9 @@ double Engine::poll_period() const {
 }
 
 double Engine::next_poll_delay() const {
-  // Until the first moving axis's leg is due to end, poll only to supervise; from then on (and
-  // for any axis whose legs are not known, or that is late) at the poll interval.
+  // Poll to supervise until the first moving axis's leg is due to end, then once at that moment
+  // (a leg's end is seen without waiting out a poll period); after it (and for any axis whose
+  // legs are not known, or that is late) at the poll interval.
   const double poll = poll_period();
   const double now = rig_now();
   double delay = std::max(options_.supervise_interval, poll);
@@ -529,10 +530,12 @@ double Engine::next_poll_delay() const {
   for (const AxisMotion& m : motion_) {
     if (m.legs.empty()) continue;  // stays, or not known
     if (m.leg >= m.legs.size()) return poll;
+    const double due = m.leg_started + m.legs[m.leg] - now;
+    if (due <= 0) return poll;
     predicted = true;
-    delay = std::min(delay, m.leg_started + m.legs[m.leg] - now);
+    delay = std::min(delay, due);
   }
-  return predicted ? std::max(delay, poll) : poll;
+  return predicted ? delay : poll;
 }
 
 gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& position_error,

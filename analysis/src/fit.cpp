@@ -6,6 +6,7 @@
 #include <algorithm>
 #include <cmath>
 #include <limits>
+#include <map>
 #include <sstream>
 #include <stdexcept>
 
@@ -224,6 +225,30 @@ void add_residual(ceres::Problem& problem, const detail::LogResidual& res,
     problem.AddResidualBlock(new ceres::AutoDiffCostFunction<FreeAlpha, 1, 1>(new FreeAlpha{res}),
                              loss, &p.log_alpha);
   }
+}
+
+// The relative error of the fitted scale that the samples' shared references carry. In log space
+// a reference's error e_g shifts all its samples' log values alike, and the free log scale moves
+// by their weighted mean: sum_g (W_g / W) e_g, W_g the summed weight (robust weight times
+// (value / sigma)^2) of reference g's samples. Its standard deviation, the e_g independent. Exact
+// for one reference; with several it leaves out what alpha takes up of a shift confined to some
+// incidences.
+double shared_reference_sigma(const std::vector<MeasuredSample>& selected, const std::vector<double>& weights) {
+  std::map<std::int64_t, std::pair<double, double>> groups;  // reference -> (W_g, e_g)
+  double total = 0.0;
+  for (std::size_t i = 0; i < selected.size(); ++i) {
+    const MeasuredSample& s = selected[i];
+    const double w = weights[i] * (s.value / s.sigma) * (s.value / s.sigma);
+    total += w;
+    if (s.reference < 0 || !(s.reference_sigma > 0)) continue;
+    auto& [sum, e] = groups[s.reference];
+    sum += w;
+    e = s.reference_sigma;
+  }
+  if (!(total > 0)) return 0.0;
+  double variance = 0.0;
+  for (const auto& [reference, group] : groups) variance += std::pow(group.first / total * group.second, 2);
+  return std::sqrt(variance);
 }
 
 }  // namespace
@@ -568,8 +593,9 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   // fit converged to; outliers carry little information). Not the Jacobian of the folded
   // residuals, whose Gauss-Newton curvature is not the information of the data.
   ceres::Problem cov_problem;
+  std::vector<double> weights(selected.size(), 1.0);  // the robust loss's, kept for the references
   for (std::size_t i = 0; i < selected.size(); ++i) {
-    double w = 1.0;
+    double& w = weights[i];
     if (loss) {
       const double rk = residuals[i].raw(&log_alpha, &eta, &log_scale);
       double rho[3] = {0.0, 0.0, 0.0};
@@ -609,7 +635,10 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   r.alpha_sigma = r.alpha * sd(0);
   std::size_t next = 1;
   if (o.fit_eta) r.eta_sigma = sd(next++);
-  if (o.fit_scale) r.scale_sigma = r.scale * sd(next++);
+  if (o.fit_scale) {
+    r.scale_sigma_reference = r.scale * shared_reference_sigma(selected, weights);
+    r.scale_sigma = std::hypot(r.scale * sd(next++), r.scale_sigma_reference);
+  }
 
   const double numbers[] = {r.alpha, r.alpha_sigma, r.eta, r.eta_sigma, r.scale, r.scale_sigma,
                             r.cost, r.chi2, r.aic, r.bic};

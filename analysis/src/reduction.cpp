@@ -121,6 +121,12 @@ std::string describe_flags(unsigned flags) {
   return out;
 }
 
+double reference_relative_sigma(const Reading& reference, const NoiseModel& noise) {
+  const double net = reference.signal - reference.dark;
+  if (!(net > 0)) return 0.0;
+  return std::sqrt(variance_of_net(reference, noise)) / net;
+}
+
 std::variant<Reduced, std::string> reduce(const ReductionInput& in) {
   if (auto e = check_reading(in.scatter, "scatter reading:")) return std::move(*e);
   if (auto e = check_reading(in.reference, "reference reading:")) return std::move(*e);
@@ -146,7 +152,7 @@ std::variant<Reduced, std::string> reduce(const ReductionInput& in) {
 
   // (R3); c = f / N_s written out so N_s = 0 is fine.
   const double c = 1.0 / (in.scatter.gain * ref * den);
-  const double rel2 = variance_of_net(in.reference, in.noise) / sq(net_i) + 2.0 * sq(in.noise.gain_relative);
+  const double rel2 = sq(reference_relative_sigma(in.reference, in.noise)) + 2.0 * sq(in.noise.gain_relative);
   r.u_bsdf = std::sqrt(sq(c) * variance_of_net(in.scatter, in.noise) + sq(r.bsdf) * rel2);
   r.u_cc_bsdf = r.u_bsdf * cos_s;
   r.bsdf_floor = in.noise.noise_floor / (ref * den);

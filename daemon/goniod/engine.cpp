@@ -422,6 +422,16 @@ gd::Result<ga::Reading> Engine::read_detector(gd::Detector& d, int repeats, bool
   return out;
 }
 
+ga::NoiseModel Engine::reduction_noise(const daemon::Plan& plan) const {
+  // The dark's spread as read noise; flicker is in each reading's spread (the reduction takes the
+  // larger of spread and model).
+  ga::NoiseModel noise;
+  noise.read_noise = refs_.dark_spread;
+  noise.integration_time = plan.integration;
+  noise.relative = 0.0;
+  return noise;
+}
+
 gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& plan) {
   if (!rig_.monitor || !hardware_.monitor())
     return error_of(gd::ErrorKind::invalid_argument,
@@ -445,6 +455,7 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   dr.signal_std = dark->spread;
   dr.range = range;
   dr.gain = dark->gain;
+  dr.repeats = static_cast<int>(dark->repeats);
   refs_.dark_id = store_.add_reference(dr);
   refs_.dark = dark->signal / dark->gain;
   refs_.dark_spread = dark->spread / dark->gain;
@@ -477,6 +488,8 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
   rr.signal_std = ref.spread;
   rr.range = mrange;
   rr.gain = ref.gain;
+  rr.repeats = static_cast<int>(ref.repeats);
+  rr.relative_sigma = ga::reference_relative_sigma(ref, reduction_noise(plan));
   refs_.reference_id = store_.add_reference(rr);
   refs_.reference = ref;
   refs_.measured_since = 0;
@@ -752,9 +765,7 @@ void Engine::run_one(std::int64_t run_id) {
                                     ga::deg_to_rad(p.phi_o), 0.0};
       in.geometry = ga::scatter_case(ga::directions_from_point(mp));
       in.optics = daemon::rig_optics(rig_);
-      in.noise.read_noise = refs_.dark_spread;
-      in.noise.integration_time = plan.integration;
-      in.noise.relative = 0.0;
+      in.noise = reduction_noise(plan);
       in.noise.noise_floor = 3.0 * refs_.dark_spread / std::max(reading.gain, 1e-300);
       const auto reduced = ga::reduce(in);
       if (const auto* why = std::get_if<std::string>(&reduced)) {

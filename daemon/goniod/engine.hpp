@@ -117,6 +117,7 @@ class Engine {
                                                    int& range);
   // Dark and incident-beam reference through the beam monitor; stores both and checks drift.
   drivers::Status measure_references(std::int64_t run_id, const daemon::Plan& plan);
+  analysis::NoiseModel reduction_noise(const daemon::Plan& plan) const;  // of every reading
 
   // The references in force for the current run.
   struct References {

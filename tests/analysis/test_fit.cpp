@@ -387,6 +387,56 @@ TEST(Fit, NonPositiveValuesDroppedOrFloored) {
   EXPECT_TRUE(std::isfinite(floored.fits[0].alpha));
 }
 
+// A reference's error multiplies every sample reduced with it alike: the covariance of the fit
+// cannot see it, and sigma(scale) must carry it. Over many sweeps, each with three references
+// (thirds of the theta_t sweep, as goniod re-measures along a run) whose errors are drawn anew,
+// the scatter of the fitted scale matches the reported sigma; the covariance's part alone
+// would be about half of it.
+TEST(Fit, ScaleSigmaCarriesTheSharedReferencesError) {
+  const ga::Microfacet<double> truth{Distribution::ggx, 0.394};
+  ga::FitOptions options;
+  options.models = {Distribution::ggx};
+  options.fit_scale = true;
+  constexpr double kReference = 0.01;  // relative standard uncertainty of each reference
+  constexpr int kTrials = 40;
+  std::mt19937 rng(11);
+  std::normal_distribution<double> normal(0.0, 1.0);
+  std::vector<double> scales, reported, covariance_part;
+  for (int trial = 0; trial < kTrials; ++trial) {
+    auto data = synthesize(truth, paper_sweep(100 + static_cast<unsigned>(trial)));
+    const double errors[3] = {kReference * normal(rng), kReference * normal(rng), kReference * normal(rng)};
+    for (std::size_t i = 0; i < data.size(); ++i) {
+      const auto group = static_cast<std::int64_t>(3 * i / data.size());
+      data[i].reference = group;
+      data[i].reference_sigma = kReference;
+      data[i].value *= 1.0 + errors[group];
+      data[i].sigma *= 1.0 + errors[group];
+    }
+    const auto report = ga::fit(data, options);
+    const auto& f = fit_of(report, Distribution::ggx);
+    ASSERT_TRUE(f.ok) << f.refusal;
+    ASSERT_GT(f.scale_sigma_reference, 0.0);
+    scales.push_back(f.scale);
+    reported.push_back(f.scale_sigma);
+    covariance_part.push_back(std::sqrt(f.scale_sigma * f.scale_sigma - f.scale_sigma_reference * f.scale_sigma_reference));
+  }
+  double mean = 0, spread = 0, sigma = 0, own = 0;
+  for (int k = 0; k < kTrials; ++k) {
+    mean += scales[k] / kTrials;
+    sigma += reported[k] / kTrials;
+    own += covariance_part[k] / kTrials;
+  }
+  for (double x : scales) spread += (x - mean) * (x - mean) / (kTrials - 1);
+  spread = std::sqrt(spread);
+  RecordProperty("scale_scatter", std::to_string(spread));
+  RecordProperty("scale_sigma", std::to_string(sigma));
+  RecordProperty("covariance_part", std::to_string(own));
+  EXPECT_NEAR(mean, 1.0, 3.0 * spread / std::sqrt(kTrials));
+  // The scatter of 40 draws is known to about 11 %.
+  EXPECT_NEAR(sigma / spread, 1.0, 0.3) << "scatter " << spread << ", reported " << sigma;
+  EXPECT_LT(own / spread, 0.7) << "the covariance alone already covers the scatter: the test cannot tell";
+}
+
 TEST(Fit, ScaleAndEtaAsFreeParameters) {
   const ga::Microfacet<double> truth{Distribution::ggx, 0.394};
   auto data = synthesize(truth, paper_sweep(8));

@@ -44,9 +44,11 @@ class FitInputTest : public ::testing::Test {
 
   // A run on `rig` with transmission points at theta_i in `incidences` (deg), lit from
   // `lit_from`, whose stored values are the GGX model (in the rig's stored convention) with a
-  // relative sigma `rel_sigma`. Returns the run id.
+  // relative sigma `rel_sigma`; with `reference_sigma` > 0, reduced with one stored reference of
+  // that relative uncertainty. Returns the run id.
   std::int64_t synthetic_run(gd::Store& store, const gp::Rig& rig, const std::vector<double>& incidences,
-                             const std::string& lit_from, double alpha, double rel_sigma) {
+                             const std::string& lit_from, double alpha, double rel_sigma,
+                             double reference_sigma = 0.0) {
     gd::NewRun run;
     run.plan_name = "synthetic";
     run.plan_toml = "[plan]\n";
@@ -65,6 +67,16 @@ class FitInputTest : public ::testing::Test {
         run.points.push_back(p);
       }
     const std::int64_t id = store.create_run(run);
+    std::int64_t reference_id = 0;
+    if (reference_sigma > 0) {
+      gd::ReferenceRecord ref;
+      ref.run_id = id;
+      ref.kind = "reference";
+      ref.signal = 1e-5;
+      ref.repeats = 5;
+      ref.relative_sigma = reference_sigma;
+      reference_id = store.add_reference(ref);
+    }
     const ga::Microfacet<double> model{ga::Distribution::ggx, alpha};
     const double n = rig.sample.index;
     for (const auto& p : run.points) {
@@ -77,6 +89,7 @@ class FitInputTest : public ::testing::Test {
       s.point_index = p.index;
       s.bsdf = ga::to_stored_convention(f, optics(rig), medium, ga::Lobe::transmission);
       s.bsdf_sigma = rel_sigma * s.bsdf;
+      s.reference_id = reference_id;
       s.readback_json = "{}";
       store.commit_sample(s, p.index + 1);
     }
@@ -257,6 +270,54 @@ TEST_F(FitInputTest, FitOfAStoredRunIsStoredWithItsSettings) {
 
   EXPECT_THROW(gd::fit_stored_run(store, id + 100, json::object(), "test"), std::out_of_range);
   EXPECT_THROW(gd::fit_stored_run(store, id, json{{"bogus", 1}}, "test"), std::invalid_argument);
+}
+
+TEST_F(FitInputTest, AReferencesSharedErrorLeavesEachSigmaForTheScale) {
+  const gp::Rig rig = example_rig();
+  gd::Store store((dir_ / "gonio.db").string());
+  const std::int64_t id = synthetic_run(store, rig, {0.0}, "air", 0.394, 0.02);
+  gd::ReferenceRecord dark;
+  dark.run_id = id;
+  dark.kind = "dark";
+  dark.repeats = 5;
+  const std::int64_t dark_id = store.add_reference(dark);
+  gd::ReferenceRecord ref = dark;
+  ref.kind = "reference";
+  ref.signal = 1e-5;
+  ref.relative_sigma = 0.012;
+  const std::int64_t first = store.add_reference(ref);
+  ref.relative_sigma = 0.008;
+  const std::int64_t second = store.add_reference(ref);
+  auto samples = store.samples(id);
+  ASSERT_GT(samples.size(), 20u);
+  for (auto& x : samples) x.reference_id = x.point_index < 20 ? first : second;
+  samples[5].reference_id = dark_id;  // a dark is no shared scale
+  const gd::FitInput in = gd::fit_input(samples, store.planned_points(id), rig, {0.0}, store.references(id));
+  ASSERT_EQ(in.samples.size(), samples.size());
+  for (std::size_t k = 0; k < samples.size(); ++k) {
+    const auto& m = in.samples[k];
+    const double e = k == 5 ? 0.0 : samples[k].point_index < 20 ? 0.012 : 0.008;
+    EXPECT_EQ(m.reference, k == 5 ? -1 : samples[k].reference_id) << k;
+    EXPECT_DOUBLE_EQ(m.reference_sigma, e) << k;
+    // (R3) without the shared term: sqrt(0.02^2 - e^2) of the value (past the limit angle the
+    // lobe is 0: nothing to weigh).
+    if (m.value > 0) {
+      EXPECT_NEAR(m.sigma, std::sqrt(0.02 * 0.02 - e * e) * m.value, 1e-12 * m.value) << k;
+    }
+  }
+
+  // Through the store: one reference for the whole run, so the free scale carries all of its
+  // error (W_g / W = 1), added in quadrature to the covariance's part.
+  const std::int64_t shared = synthetic_run(store, rig, {0.0}, "air", 0.394, 0.02, 0.01);
+  const json request{{"aperture", "point"}, {"models", {"ggx"}}, {"fit_scale", true}};
+  const gd::StoredFit fit = gd::fit_stored_run(store, shared, request, "test");
+  const auto& f = fit.report.fits.at(0);
+  ASSERT_TRUE(f.ok) << f.refusal;
+  EXPECT_NEAR(f.scale_sigma_reference, 0.01 * f.scale, 1e-12);
+  EXPECT_GT(f.scale_sigma, f.scale_sigma_reference);
+  const json result = json::parse(store.fits(shared).at(0).result_json);
+  EXPECT_DOUBLE_EQ(gd::fit_report_from_json(result.at("report")).fits.at(0).scale_sigma_reference,
+                   f.scale_sigma_reference);
 }
 
 TEST_F(FitInputTest, GlassSideRunFitsWithSwappedIndices) {

@@ -156,6 +156,51 @@ TEST_F(StoreTest, EventLogIsAppendOnly) {
   EXPECT_EQ(store.events(id).size(), 1u);
 }
 
+TEST_F(StoreTest, ReadingsKeepTheirRepeatsAndRelativeSigmaAndOldOnesMigrate) {
+  std::int64_t run = 0;
+  {
+    gd::Store store(path_);
+    run = store.create_run(plan(1));
+    gd::ReferenceRecord r;
+    r.run_id = run;
+    r.kind = "reference";
+    r.signal = 2e-5;
+    r.signal_std = 4e-8;
+    r.repeats = 5;
+    r.relative_sigma = 0.0009;
+    store.add_reference(r);
+  }
+  // A database of schema 1 (before those columns): what an older goniod left.
+  sqlite3* db = nullptr;
+  ASSERT_EQ(sqlite3_open(path_.c_str(), &db), SQLITE_OK);
+  for (const char* sql : {"ALTER TABLE readings DROP COLUMN repeats", "ALTER TABLE readings DROP COLUMN relative_sigma",
+                          "INSERT INTO readings (run_id, kind, rig_time, signal, signal_std, range, gain) "
+                          "VALUES (1, 'dark', 3.0, 1e-10, 1e-11, 0, 1.0)",
+                          "PRAGMA user_version = 1"})
+    ASSERT_EQ(sqlite3_exec(db, sql, nullptr, nullptr, nullptr), SQLITE_OK) << sql << ": " << sqlite3_errmsg(db);
+  sqlite3_close(db);
+  gd::Store store(path_);
+  EXPECT_EQ(store.schema_version(), gd::Store::kSchemaVersion);
+  const auto readings = store.references(run);
+  ASSERT_EQ(readings.size(), 2u);
+  // The migration keeps every row; what schema 1 did not store reads as 0 (unknown).
+  EXPECT_EQ(readings[0].kind, "reference");
+  EXPECT_EQ(readings[0].repeats, 0);
+  EXPECT_EQ(readings[0].relative_sigma, 0.0);
+  EXPECT_DOUBLE_EQ(readings[0].signal, 2e-5);
+  EXPECT_EQ(readings[1].kind, "dark");
+  gd::ReferenceRecord r = readings[0];
+  r.repeats = 7;
+  r.relative_sigma = 0.0012;
+  const std::int64_t id = store.add_reference(r);
+  const auto after = store.references(run);
+  ASSERT_EQ(after.size(), 3u);
+  EXPECT_EQ(after[2].id, id);
+  EXPECT_EQ(after[2].repeats, 7);
+  EXPECT_DOUBLE_EQ(after[2].relative_sigma, 0.0012);
+  EXPECT_DOUBLE_EQ(after[2].signal_std, 4e-8);
+}
+
 TEST_F(StoreTest, RefusesADatabaseFromANewerVersion) {
   { gd::Store store(path_); }
   sqlite3* db = nullptr;

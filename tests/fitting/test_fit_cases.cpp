@@ -185,6 +185,24 @@ void ggx_family_case(const char* name, double truth, double tolerance) {
       EXPECT_GT(other.aic, f->aic) << analysis::to_string(other.distribution);
     }
   }
+  // goniod stored each incident reference with its repeats and relative uncertainty; a free
+  // scale carries that shared error, so the simulator's calibration (scale 1) is within it.
+  int references = 0;
+  for (const auto& r : store.references(run)) {
+    if (r.kind != "reference") continue;
+    ++references;
+    EXPECT_GE(r.repeats, 5);
+    EXPECT_GT(r.relative_sigma, 0.0);
+    EXPECT_LT(r.relative_sigma, 0.01);
+  }
+  EXPECT_GT(references, 0);
+  const auto scaled = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}, {"fit_scale", true}}, "test");
+  const auto& s = scaled.report.fits.at(0);
+  ASSERT_TRUE(s.ok) << s.refusal;
+  std::printf("FITCASE | %s free scale %.5f +- %.5f (references' part %.5f)\n", name, s.scale, s.scale_sigma,
+              s.scale_sigma_reference);
+  EXPECT_GT(s.scale_sigma_reference, 0.0);
+  EXPECT_NEAR(s.scale, 1.0, 3.0 * s.scale_sigma);
 }
 
 TEST(FittingCases, GroundGlassGgxWithinOnePercentAndGgxWins) { ggx_family_case("ground glass", 0.394, 0.01); }

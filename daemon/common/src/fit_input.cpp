@@ -3,6 +3,7 @@
 #include "gonio/daemon/rig_model.hpp"
 
 #include <cmath>
+#include <map>
 #include <set>
 #include <stdexcept>
 
@@ -124,12 +125,16 @@ FitSettings paper_fit_settings(const gp::Rig& rig) {
 }
 
 FitInput fit_input(const std::vector<SampleRecord>& samples, const std::vector<PlannedPoint>& points,
-                   const gp::Rig& rig, const FitInputOptions& options) {
+                   const gp::Rig& rig, const FitInputOptions& options,
+                   const std::vector<ReferenceRecord>& references) {
   if (!(options.relative_sigma_floor >= 0.0) || !std::isfinite(options.relative_sigma_floor))
     throw std::invalid_argument("relative_sigma_floor must be finite and >= 0 (e.g. 0.003)");
   const ga::RigOptics optics = rig_optics(rig);
   // eta from the rig: the ambient (air, 1.0 as the reduction assumes) and the sample's index.
   const double n_air = optics.ambient_index, n_glass = rig.sample.index;
+  std::map<std::int64_t, double> reference_sigma;  // reading id -> relative uncertainty
+  for (const ReferenceRecord& ref : references)
+    if (ref.kind == "reference" && ref.relative_sigma > 0) reference_sigma[ref.id] = ref.relative_sigma;
   FitInput out;
   out.samples.reserve(samples.size());
   for (const SampleRecord& r : samples) {
@@ -156,7 +161,13 @@ FitInput fit_input(const std::vector<SampleRecord>& samples, const std::vector<P
     m.side = *lobe == ga::Lobe::reflection ? ga::Side::reflection : ga::Side::transmission;
     // The model is bsdf(wi, wo) of wi's side: undo the stored convention's factor C (reduction.hpp).
     m.value = ga::from_stored_convention(r.bsdf, optics, *medium, *lobe);
-    const double sigma = ga::from_stored_convention(r.bsdf_sigma, optics, *medium, *lobe);
+    double sigma = ga::from_stored_convention(r.bsdf_sigma, optics, *medium, *lobe);
+    if (const auto ref = reference_sigma.find(r.reference_id); ref != reference_sigma.end()) {
+      // (R3) without the reference's term, which every sample of this reference shares.
+      m.reference = r.reference_id;
+      m.reference_sigma = ref->second;
+      sigma = std::sqrt(std::max(0.0, sigma * sigma - std::pow(m.value * ref->second, 2)));
+    }
     const double floor = options.relative_sigma_floor * std::abs(m.value);
     m.sigma = std::max(sigma, floor);
     if (floor > sigma) ++out.sigma_floored;
@@ -310,6 +321,7 @@ json to_json(const ga::FitReport& report) {
                         {"eta_sigma", f.eta_sigma},
                         {"scale", f.scale},
                         {"scale_sigma", f.scale_sigma},
+                        {"scale_sigma_reference", f.scale_sigma_reference},
                         {"free_parameters", f.free_parameters},
                         {"aperture", f.aperture ? aperture_json(*f.aperture) : json(nullptr)},
                         {"aperture_rebuilds", f.aperture_rebuilds},
@@ -355,6 +367,7 @@ ga::FitReport fit_report_from_json(const json& j) {
       m.eta_sigma = f.at("eta_sigma").get<double>();
       m.scale = f.at("scale").get<double>();
       m.scale_sigma = f.at("scale_sigma").get<double>();
+      m.scale_sigma_reference = f.value("scale_sigma_reference", 0.0);  // not in fits stored before it
       m.free_parameters = f.at("free_parameters").get<int>();
       if (!f.at("aperture").is_null()) m.aperture = aperture_from(f.at("aperture"));
       m.aperture_rebuilds = f.at("aperture_rebuilds").get<int>();
@@ -413,7 +426,8 @@ StoredFit fit_stored_run(Store& store, std::int64_t run_id, const json& request,
   }
   StoredFit out;
   out.settings = fit_settings_from_json(request, paper_fit_settings(rig));
-  const FitInput input = fit_input(store.samples(run_id), store.planned_points(run_id), rig, out.settings.input);
+  const FitInput input = fit_input(store.samples(run_id), store.planned_points(run_id), rig, out.settings.input,
+                                   store.references(run_id));
   if (input.samples.empty())
     throw std::invalid_argument("run " + std::to_string(run_id) + " has no stored samples yet: fit it once points are measured");
   out.report = ga::fit(input.samples, out.settings.options);

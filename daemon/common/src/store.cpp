@@ -33,7 +33,7 @@ constexpr std::array<const char*, 7> kStateNames = {"queued",    "running",   "p
                                                      "completed", "aborted", "failed"};
 
 // Schema migrations, applied in order; user_version counts how many have run.
-constexpr std::array<const char*, 1> kMigrations = {R"sql(
+constexpr std::array<const char*, 2> kMigrations = {R"sql(
 CREATE TABLE runs (
   id INTEGER PRIMARY KEY,
   created_at TEXT NOT NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ','now')),
@@ -95,6 +95,11 @@ CREATE TABLE fits (
   created_at TEXT NOT NULL DEFAULT (strftime('%Y-%m-%dT%H:%M:%fZ','now')),
   settings_json TEXT NOT NULL, result_json TEXT NOT NULL
 );
+)sql",
+    // 2: a reading's repeats and a reference's relative uncertainty, for the fit's scale.
+    R"sql(
+ALTER TABLE readings ADD COLUMN repeats INTEGER NOT NULL DEFAULT 0;
+ALTER TABLE readings ADD COLUMN relative_sigma REAL NOT NULL DEFAULT 0;
 )sql"};
 
 }  // namespace
@@ -441,10 +446,10 @@ std::vector<SampleRecord> Store::samples(std::int64_t run_id) const {
 std::int64_t Store::add_reference(const ReferenceRecord& r) {
   std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
-                    "INSERT INTO readings (run_id, kind, rig_time, signal, signal_std, range, gain) "
-                    "VALUES (?,?,?,?,?,?,?)");
+                    "INSERT INTO readings (run_id, kind, rig_time, signal, signal_std, range, gain, repeats, "
+                    "relative_sigma) VALUES (?,?,?,?,?,?,?,?,?)");
   s.bind(1, r.run_id).bind(2, r.kind).bind(3, r.rig_time).bind(4, r.signal).bind(5, r.signal_std);
-  s.bind(6, r.range).bind(7, r.gain);
+  s.bind(6, r.range).bind(7, r.gain).bind(8, r.repeats).bind(9, r.relative_sigma);
   s.step(r.kind == "dark" ? "store dark reading" : "store reference reading");
   return sqlite3_last_insert_rowid(impl_->db);
 }
@@ -452,7 +457,8 @@ std::int64_t Store::add_reference(const ReferenceRecord& r) {
 std::vector<ReferenceRecord> Store::references(std::int64_t run_id) const {
   std::lock_guard lock(impl_->mutex);
   Impl::Statement s(*impl_,
-                    "SELECT id, run_id, kind, rig_time, signal, signal_std, range, gain, taken_at "
+                    "SELECT id, run_id, kind, rig_time, signal, signal_std, range, gain, taken_at, repeats, "
+                    "relative_sigma "
                     "FROM readings WHERE run_id = ? ORDER BY id");
   s.bind(1, run_id);
   std::vector<ReferenceRecord> out;
@@ -467,6 +473,8 @@ std::vector<ReferenceRecord> Store::references(std::int64_t run_id) const {
     r.range = static_cast<int>(s.i64(6));
     r.gain = s.real(7);
     r.taken_at = s.text(8);
+    r.repeats = static_cast<int>(s.i64(9));
+    r.relative_sigma = s.real(10);
     out.push_back(std::move(r));
   }
   return out;

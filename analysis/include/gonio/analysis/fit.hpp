@@ -8,6 +8,7 @@
 #pragma once
 
 #include <cstddef>
+#include <cstdint>
 #include <memory>
 #include <numbers>
 #include <optional>
@@ -39,6 +40,11 @@ struct MeasuredSample {
   bool below_floor = false;  // under the noise floor (see NonPositivePolicy)
   double incidence = 0.0;  // nominal incidence label theta_i, rad (groups samples)
   Side side = Side::transmission;
+  // The incident reference the value was reduced with (reduction.hpp (R3)). Samples with the same
+  // reference >= 0 share its error, a common factor 1 + e with e of standard deviation
+  // reference_sigma (relative); sigma holds only the sample's own, independent part.
+  std::int64_t reference = -1;  // -1: none, or not known
+  double reference_sigma = 0.0;
 };
 
 enum class LossKind { none, huber, cauchy };
@@ -124,6 +130,10 @@ struct ModelFit {
   double alpha_sigma = 0.0;  // standard uncertainty, from the covariance of log alpha
   double eta = 0.0, eta_sigma = 0.0;  // when fitted (else eta = 0)
   double scale = 1.0, scale_sigma = 0.0;  // when fitted (else 1, 0)
+  // The part of scale_sigma the samples' shared references contribute (MeasuredSample::reference):
+  // scale * sqrt(sum_g (W_g / W)^2 e_g^2), W_g the fit weight of reference g's samples. It is
+  // added in quadrature to the covariance's part, which cannot see an error all samples share.
+  double scale_sigma_reference = 0.0;
   int free_parameters = 1;
   std::optional<ApertureOptions> aperture;  // set when the aperture-averaged model was fitted
   int aperture_rebuilds = 0;  // times the per-sample rules were rebuilt at a new alpha

@@ -145,6 +145,12 @@ struct Reduced {
 // A scatter signal at or below its dark is not refused: it is reduced (f <= 0) and flagged.
 std::variant<Reduced, std::string> reduce(const ReductionInput& in);
 
+// u(N_i) / N_i of an incident reference, the term of (R3) that every sample reduced with that
+// reference shares: a common factor on all of them, which a fit's free scale absorbs
+// (MeasuredSample::reference_sigma). Requires the reference above its dark (reduce refuses
+// otherwise); 0 if it is not.
+double reference_relative_sigma(const Reading& reference, const NoiseModel& noise);
+
 // (R4): the mean scatter reading a BSDF f (in optics.btdf_convention) produces, for the range
 // (gain, dark) and the incident reference of `in` (in.scatter.signal is not used).
 double expected_signal(double bsdf, const ReductionInput& in);

@@ -54,8 +54,12 @@ struct FitInput {
 // planned point is malformed throws std::invalid_argument naming the point (a damaged store).
 // Masked points (planned or flagged) keep their geometry and are flagged masked, so the fit
 // leaves them out; a sample with no positive sigma or value after the floor is flagged below_floor.
+// With the run's readings (Store::references), each sample names its incident reference and that
+// reference's relative uncertainty, and its sigma keeps only its own part (before the floor): the
+// shared part goes to the fit's scale_sigma (analysis/fit.hpp), not into every weight.
 FitInput fit_input(const std::vector<SampleRecord>& samples, const std::vector<PlannedPoint>& points,
-                   const protocol::Rig& rig, const FitInputOptions& options = {});
+                   const protocol::Rig& rig, const FitInputOptions& options = {},
+                   const std::vector<ReferenceRecord>& references = {});
 
 // JSON (degrees for angles). to_json writes every field; from_json starts from `defaults` and
 // overrides the fields present, refusing unknown fields, wrong types and invalid options with

@@ -104,6 +104,10 @@ struct ReferenceRecord {
   double signal = 0, signal_std = 0;
   int range = 0;
   double gain = 1;
+  int repeats = 0;            // readings averaged (0 in runs stored before schema 2)
+  // A reference's u(N_i) / N_i (reduction.hpp (R3)): the error its samples share, which the fit
+  // puts in the scale's uncertainty (fit_input). 0 for darks and before schema 2.
+  double relative_sigma = 0;
   std::string taken_at;
 };
 
@@ -130,7 +134,7 @@ struct FitRecord {
 
 class Store {
  public:
-  static constexpr int kSchemaVersion = 1;
+  static constexpr int kSchemaVersion = 2;
 
   // Opens (creating if needed) and migrates forward; refuses a database from a newer version.
   explicit Store(const std::string& path);

@@ -237,7 +237,16 @@ nlohmann::json RigSim::final_json() const {
                  {"faults", stats.faults}, {"connections", stats.connections}};
   j["detector_queries"] = detector_->queries();
   j["detector_last_reply"] = detector_->last_reply_rig_time();
-  if (monitor_) j["monitor_queries"] = monitor_->queries();
+  // Readings taken while the amplifier still settled from a range change, and the auto-range
+  // switches (each makes one such reading, which the driver discards): more readings than
+  // switches means a driver that did not wait out a settle.
+  j["detector_auto_range_changes"] = detector_->auto_range_changes();
+  j["detector_reads_during_settle"] = detector_->reads_during_settle();
+  if (monitor_) {
+    j["monitor_queries"] = monitor_->queries();
+    j["monitor_auto_range_changes"] = monitor_->auto_range_changes();
+    j["monitor_reads_during_settle"] = monitor_->reads_during_settle();
+  }
   return j;
 }
 

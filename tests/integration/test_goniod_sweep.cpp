@@ -28,6 +28,7 @@ struct SweepResult {
   std::vector<std::string> violations;
   int moves = 0;
   std::string failure;
+  nlohmann::json final_line;  // gonio-sim's, at its stop
 };
 
 // One paper sweep shared by the checks below (it takes ~10 s of wall time).
@@ -48,7 +49,7 @@ class GoniodSweep : public ::testing::Test {
     r.completed = done.at("state") == "completed";
     if (!r.completed) r.failure = done.dump();
     r.samples = samples(rig, run);
-    rig.stop();  // goniod, then gonio-sim: the command log is complete
+    r.final_line = rig.stop();  // goniod, then gonio-sim: the command log is complete
     r.rig_file = read_text_file(rig.rig_file());
     r.violations = soft_limit_violations(rig, &r.moves);
   }
@@ -145,6 +146,20 @@ TEST_F(GoniodSweep, EveryTargetInsideItsSoftLimits) {
 // does: a faster clock would multiply goniod's own milliseconds per point by the scale, which no
 // real rig does. The plan crosses incidences (a long sample move), reverses the arm against its
 // backlash side and re-takes the reference twice, so every term of the estimate is exercised.
+// goniod waits out each range change's settle in rig time (its detector driver gets
+// range_settle / time_scale of wall time): at x50 the only unsettled readings are the ones that
+// made an auto-range switch (the driver discards them), and the sweep did switch (its BSDF spans
+// 9 decades; every reference ranges the monitor up from range 0).
+TEST_F(GoniodSweep, NoReadingStartsWhileTheAmplifierSettles) {
+  ASSERT_TRUE(result_->completed) << result_->failure;
+  const nlohmann::json& f = result_->final_line;
+  ASSERT_TRUE(f.contains("detector_auto_range_changes")) << f.dump();
+  EXPECT_GT(f.at("detector_auto_range_changes").get<int>(), 10) << f.dump();
+  EXPECT_EQ(f.at("detector_reads_during_settle"), f.at("detector_auto_range_changes")) << f.dump();
+  EXPECT_GT(f.at("monitor_auto_range_changes").get<int>(), 0) << f.dump();
+  EXPECT_EQ(f.at("monitor_reads_during_settle"), f.at("monitor_auto_range_changes")) << f.dump();
+}
+
 TEST(RigTimeEstimate, WithinFivePercentOfTheSimulatorsRigTime) {
   RigOptions options;
   options.time_scale = 1;

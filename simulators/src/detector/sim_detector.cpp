@@ -141,6 +141,7 @@ SimDetector::Measured SimDetector::measure(bool dark) {
     if (best != range_) {
       range_ = best;
       settled_at_ = start + config_.range_settle;
+      ++auto_range_changes_;
     }
   }
   Measured out = quantise(current, range_);

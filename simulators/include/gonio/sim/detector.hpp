@@ -68,8 +68,11 @@ class SimDetector {
   // Convenience: respond() ignoring faults' transport actions; "" when there is no reply.
   std::string handle(const std::string& command_line);
 
-  // For tests: readings whose integration started while a range change was still settling.
+  // For tests: readings whose integration started while a range change was still settling (the
+  // reading that made an auto-range switch is one: a driver discards it), and the auto-range
+  // switches. More of the first than of the second: a driver read before a settle was over.
   std::int64_t reads_during_settle() const { return reads_during_settle_.load(); }
+  std::int64_t auto_range_changes() const { return auto_range_changes_.load(); }
   std::int64_t queries() const { return queries_.load(); }
   // Rig time at which the last query was answered (0 before any): where a sweep's work ended.
   double last_reply_rig_time() const { return last_reply_.load(); }
@@ -100,6 +103,7 @@ class SimDetector {
   int saturate_pending_ = 0;
   std::vector<std::pair<int, std::string>> errors_;
   std::atomic<std::int64_t> reads_during_settle_{0};
+  std::atomic<std::int64_t> auto_range_changes_{0};
   std::atomic<std::int64_t> queries_{0};
   std::atomic<double> last_reply_{0.0};
 };

@@ -409,10 +409,13 @@ int main(int argc, char** argv) {
             add_row("sweep efficiency, " + name + at, "n/a: " + r.failure, "<= 1.05", false);
             continue;
           }
+          // At xS goniod's wall time counts S times in its rig clock: no real rig runs like that,
+          // so the aim is judged on the x1 row below, which takes it out.
           const double ratio = r.rig_time / bound;
           add_row("sweep efficiency, " + name + at,
-                  format("rig time %.1f s / lower bound %.1f s = %.3f", r.rig_time, bound, ratio), "<= 1.05",
-                  ratio <= 1.05);
+                  format("rig time %.1f s / lower bound %.1f s = %.3f", r.rig_time, bound, ratio) +
+                      format(" (daemon wall time counted x%g)", r.time_scale),
+                  "see x1");
           add_row("  where the rest went (rig s)" + at,
                   format("start (connect, home, first references) %.1f, later references %.1f, ", r.homing,
                          r.references) +

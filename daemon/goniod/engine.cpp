@@ -268,6 +268,7 @@ void Engine::emergency_stop() {
 }
 
 void Engine::distrust(const gd::DeviceError& error) {
+  for (AxisMotion& m : motion_) m.at_rest = false;  // every axis is commanded again
   // A link that went away or a controller that lost its homing may have been power-cycled: its
   // configuration and position are re-established (connect, configure, home) before it moves.
   if (error.kind == gd::ErrorKind::disconnected || error.kind == gd::ErrorKind::not_homed) {
@@ -380,6 +381,7 @@ drivers::Status Engine::prepare_hardware(std::int64_t run_id) {
       std::lock_guard lock(mutex_);
       return shutdown_ || estop_.load();
     };
+    for (AxisMotion& m : motion_) m.at_rest = false;  // homing moves them
     if (auto st = hardware_.home_all(options_.home_timeout / options_.time_scale, cancelled); !st)
       return st;
     homed_ = true;
@@ -515,9 +517,14 @@ gd::Status Engine::measure_references(std::int64_t run_id, const daemon::Plan& p
 gd::Status Engine::start_move(const ga::AxisAngles& target) {
   motion_.resize(hardware_.axis_count());
   for (size_t k = 0; k < hardware_.axis_count(); ++k) {
-    const double angle = daemon::axis_angle(target, hardware_.axis_config(k).role);
+    const auto& config = hardware_.axis_config(k);
+    const double angle = daemon::axis_angle(target, config.role);
     AxisMotion& m = motion_[k];
     m.legs.clear();  // not known until it is commanded: polled at the poll interval
+    // An axis resting on this target already (the sample axis along one incidence) is not
+    // commanded: no motion is needed, and the controller is spared three requests a point.
+    if (m.at_rest && std::abs(m.position - angle) <= config.in_position_window) continue;
+    m.at_rest = false;
     if (auto st = hardware_.axis(k).move_to(angle); !st) return st;
     if (std::isfinite(m.position)) m.legs = daemon::axis_leg_times(hardware_.axis_config(k), m.position, angle);
     m.leg = 0;
@@ -591,6 +598,7 @@ gd::Status Engine::wait_in_position(const ga::AxisAngles& target, double& positi
       readback[config.name] = ga::rad_to_deg(state->position);
     }
     if (done) {
+      for (AxisMotion& m : motion_) m.at_rest = true;
       readback_json = readback.dump();
       return gd::ok_status();
     }
@@ -628,6 +636,7 @@ void Engine::run_one(std::int64_t run_id) {
     status_.estimated_left = run->estimated_rig_time;
   }
   refs_ = References{};
+  motion_.clear();  // what the last run saw of the axes is not trusted
   if (resumed) event(run_id, "state", "resuming at point " + std::to_string(run->cursor));
 
   try {

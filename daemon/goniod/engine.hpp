@@ -153,6 +153,7 @@ class Engine {
     double leg_started = 0;               // rig time it was commanded
     std::optional<std::uint32_t> seen;    // the driver's legs_started at the last poll
     double position = std::nan("");       // last polled position, radians (NaN: not known)
+    bool at_rest = false;  // in position at the end of the last move, and nothing since doubts it
   };
   std::vector<AxisMotion> motion_;
   double next_poll_delay() const;  // rig seconds to the next poll of the move under way

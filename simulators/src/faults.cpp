@@ -261,6 +261,22 @@ std::optional<Fault> FaultScript::on_event(FaultSite site, int unit) {
   return fired;
 }
 
+std::map<std::string, std::int64_t> FaultScript::event_counts() const {
+  std::lock_guard lock(mutex_);
+  static constexpr const char* kSites[] = {"modbus", "axis", "detector", "source"};
+  std::map<std::string, std::int64_t> out;
+  for (const auto& [key, n] : counters_) {
+    const std::string site = kSites[key.first];
+    out[key.second < 0 ? site : site + "." + std::to_string(key.second)] = n;
+  }
+  return out;
+}
+
+std::vector<std::int64_t> FaultScript::fired() const {
+  std::lock_guard lock(mutex_);
+  return fired_;
+}
+
 double FaultScript::source_drift_rate() const {
   std::lock_guard lock(mutex_);
   double rate = 0.0;

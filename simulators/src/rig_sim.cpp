@@ -242,6 +242,7 @@ nlohmann::json RigSim::final_json() const {
   // switches means a driver that did not wait out a settle.
   j["detector_auto_range_changes"] = detector_->auto_range_changes();
   j["detector_reads_during_settle"] = detector_->reads_during_settle();
+  if (!faults_.faults().empty()) j["fault_script"] = {{"events", faults_.event_counts()}, {"fired", faults_.fired()}};
   if (monitor_) {
     j["monitor_queries"] = monitor_->queries();
     j["monitor_auto_range_changes"] = monitor_->auto_range_changes();

@@ -87,7 +87,8 @@ TEST(GoniodControl, PauseResumeAbortAndEmergencyStop) {
 // exhausted, the run suspends naming the stall, and POST resume finishes it.
 TEST(GoniodControl, SuspendedByAStallResumesToCompletion) {
   RigOptions options;
-  options.faults_toml = "[[fault]]\nkind = \"axis.stall\"\nunit = 1\nafter = 5\ncount = 4\n";
+  // The detector arm: it moves at every point (the sample axis stays at normal incidence).
+  options.faults_toml = "[[fault]]\nkind = \"axis.stall\"\nunit = 2\nafter = 5\ncount = 4\n";
   SimulatedRig rig(options);
   const std::int64_t run = submit(rig, plan_text("quick-normal.toml"), "quick-normal.toml");
   ASSERT_GT(run, 0);

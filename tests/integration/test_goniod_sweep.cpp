@@ -29,6 +29,7 @@ struct SweepResult {
   int moves = 0;
   std::string failure;
   nlohmann::json final_line;  // gonio-sim's, at its stop
+  std::map<std::string, int> moves_by_axis;  // commanded legs, from gonio-sim's command log
 };
 
 // One paper sweep shared by the checks below (it takes ~10 s of wall time).
@@ -52,6 +53,8 @@ class GoniodSweep : public ::testing::Test {
     r.final_line = rig.stop();  // goniod, then gonio-sim: the command log is complete
     r.rig_file = read_text_file(rig.rig_file());
     r.violations = soft_limit_violations(rig, &r.moves);
+    for (const CommandLogRow& row : read_command_log(rig.command_log()))
+      if (row.kind == "move") ++r.moves_by_axis[row.axis];
   }
   static void TearDownTestSuite() {
     delete result_;
@@ -146,6 +149,24 @@ TEST_F(GoniodSweep, EveryTargetInsideItsSoftLimits) {
 // does: a faster clock would multiply goniod's own milliseconds per point by the scale, which no
 // real rig does. The plan crosses incidences (a long sample move), reverses the arm against its
 // backlash side and re-takes the reference twice, so every term of the estimate is exercised.
+// An axis already resting on its next target is not commanded again: along one incidence the
+// sample axis stays put, so it moves (a backlash take-up and the final leg at most) only when the
+// incidence changes; the detector arm moves at every point.
+TEST_F(GoniodSweep, AnAxisAlreadyOnItsTargetIsNotCommanded) {
+  const SweepResult& r = *result_;
+  ASSERT_TRUE(r.completed) << r.failure;
+  int incidences = 0;
+  double last = std::nan("");
+  for (const auto& s : r.samples) {  // in point order, the order they were measured
+    const double theta_i = s.at("theta_i").get<double>();
+    if (!(theta_i == last)) ++incidences;
+    last = theta_i;
+  }
+  ASSERT_GE(incidences, 2);
+  EXPECT_LE(r.moves_by_axis.at("sample"), 2 * incidences);
+  EXPECT_GE(r.moves_by_axis.at("detector"), r.points);
+}
+
 // goniod waits out each range change's settle in rig time (its detector driver gets
 // range_settle / time_scale of wall time): at x50 the only unsettled readings are the ones that
 // made an auto-range switch (the driver discards them), and the sweep did switch (its BSDF spans

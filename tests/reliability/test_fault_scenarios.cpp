@@ -24,13 +24,16 @@ namespace {
 constexpr double kTimeScale = 300;  // rig seconds per wall second: a 30-point run in ~1-2 s
 constexpr int kMaxResumes = 20;  // an operator resuming at once, while a disconnect may still last
 
-// Events of each fault site over one clean run of the plan (gonio-sim's final counts, 30 points):
-// ~225 Modbus requests per unit, 60 moves of the detector arm (2 per point: the backlash take-up
-// then the target), ~60 detector queries. Fault positions are drawn inside these, clear of homing.
+// Events of each fault site over one run of the plan (gonio-sim's final line, "fault_script"
+// "events", 30 points): ~110 Modbus requests to the sample axis (unit 1: it is commanded only when
+// the incidence changes) and ~260 to the detector arm (unit 2), 60 moves of the arm (2 per point:
+// the backlash take-up then the target), ~65 detector queries. Fault positions are drawn inside
+// these, clear of homing.
 struct Range {
   int low, high;
 };
-constexpr Range kModbusRequests{40, 170};
+constexpr Range kSampleRequests{40, 95};
+constexpr Range kArmRequests{40, 170};
 constexpr Range kDetectorMoves{4, 50};
 constexpr Range kDetectorQueries{10, 45};
 
@@ -98,15 +101,15 @@ std::string rtu_rig(const std::string& folder) {
 
 std::vector<Scenario> scenarios() {
   return {
-      {"modbus_timeout_burst", 7001, {{"modbus.timeout", 2, kModbusRequests, 3, ""}}},
-      {"modbus_timeout_storm_past_link_retries", 7002, {{"modbus.timeout", 1, kModbusRequests, 6, ""}}},
-      {"modbus_crc_tcp_garbled_frames", 7003, {{"modbus.crc", 2, kModbusRequests, 2, ""}}},
-      {"modbus_crc_rtu_line", 7004, {{"modbus.crc", 1, kModbusRequests, 2, ""}}, Expect::either, "", false, true},
-      {"modbus_exception_busy", 7005, {{"modbus.exception", 1, kModbusRequests, 2, "code = 6\n"}}},
+      {"modbus_timeout_burst", 7001, {{"modbus.timeout", 2, kArmRequests, 3, ""}}},
+      {"modbus_timeout_storm_past_link_retries", 7002, {{"modbus.timeout", 1, kSampleRequests, 6, ""}}},
+      {"modbus_crc_tcp_garbled_frames", 7003, {{"modbus.crc", 2, kArmRequests, 2, ""}}},
+      {"modbus_crc_rtu_line", 7004, {{"modbus.crc", 1, kSampleRequests, 2, ""}}, Expect::either, "", false, true},
+      {"modbus_exception_busy", 7005, {{"modbus.exception", 1, kSampleRequests, 2, "code = 6\n"}}},
       // Which request the exception hits depends on how many polls a move took (wall-time noise):
       // a move's write suspends the run (not retryable), a poll inside homing or a retry may not.
-      {"modbus_exception_illegal_address", 7006, {{"modbus.exception", 2, kModbusRequests, 1, "code = 2\n"}}},
-      {"modbus_connection_dropped", 7007, {{"modbus.drop", 2, kModbusRequests, 1, ""}}},
+      {"modbus_exception_illegal_address", 7006, {{"modbus.exception", 2, kArmRequests, 1, "code = 2\n"}}},
+      {"modbus_connection_dropped", 7007, {{"modbus.drop", 2, kArmRequests, 1, ""}}},
       {"controller_reboot_mid_move", 7008, {{"axis.reboot", 2, kDetectorMoves, 1, ""}}, Expect::complete},
       {"stall_past_the_retries", 7009, {{"axis.stall", 2, kDetectorMoves, 12, ""}}, Expect::suspend, "stalled"},
       {"limit_switch_trip", 7010, {{"axis.limit", 2, kDetectorMoves, 1, ""}}, Expect::complete},
@@ -118,13 +121,13 @@ std::vector<Scenario> scenarios() {
       {"source_drift_past_drift_limit", 7015, {{"source.drift", 0, {0, 0}, 1, "rate = 20.0\n"}}, Expect::suspend,
        "drifted"},
       {"combined_link_and_detector", 7016,
-       {{"modbus.timeout", 2, kModbusRequests, 2, ""},
-        {"modbus.exception", 1, kModbusRequests, 1, "code = 6\n"},
+       {{"modbus.timeout", 2, kArmRequests, 2, ""},
+        {"modbus.exception", 1, kSampleRequests, 1, "code = 6\n"},
         {"detector.garble", 0, kDetectorQueries, 1, ""},
         {"detector.saturate", 0, kDetectorQueries, 2, ""}}},
       {"combined_motion_power_and_drift", 7017,
        {{"axis.reboot", 2, kDetectorMoves, 1, ""},
-        {"modbus.drop", 1, kModbusRequests, 1, ""},
+        {"modbus.drop", 1, kSampleRequests, 1, ""},
         {"detector.disconnect", 0, kDetectorQueries, 1, "duration = 20.0\n"},
         {"source.drift", 0, {0, 0}, 1, "rate = 10.0\n"}},
        Expect::suspend, "drifted"},
@@ -238,19 +241,20 @@ TEST_P(FaultScenario, EndsWithExactlyThePlannedPointsAndFlagsFaultedOnes) {
     EXPECT_GT(overloads, 0) << "saturation left no overload flag";
   }
 
-  // The scripted faults fired.
+  // The scripted faults fired: gonio-sim counts each one's firings (and the events of each site,
+  // to place an `after` within). A probabilistic fault may rightly never fire; the Modbus ones
+  // together must.
+  ASSERT_TRUE(o.sim_final.contains("fault_script")) << o.sim_final.dump();
+  const nlohmann::json& script = o.sim_final.at("fault_script");
   const auto& modbus = o.sim_final.value("modbus", nlohmann::json::object());
   for (std::size_t i = 0; i < scenario.faults.size(); ++i) {
     const FaultSpec& f = scenario.faults[i];
-    if (f.kind.rfind("modbus.", 0) == 0) {
+    if (afters[i] >= 0) {
+      EXPECT_GT(script.at("fired").at(i).get<int>(), 0)
+          << f.kind << " after " << afters[i] << " never fired; events seen: " << script.at("events").dump();
+    } else if (f.kind.rfind("modbus.", 0) == 0) {
       // A dropped connection shows as a second connection.
       EXPECT_GT(modbus.value("faults", 0) + modbus.value("connections", 1) - 1, 0) << f.kind << " never fired";
-    }
-    if (f.kind.rfind("axis.", 0) == 0 && afters[i] >= 0) {
-      EXPECT_GT(o.detector_moves, afters[i]) << f.kind << " at move " << afters[i] + 1 << " never fired";
-    }
-    if (f.kind.rfind("detector.", 0) == 0 && afters[i] >= 0) {
-      EXPECT_GT(o.sim_final.value("detector_queries", 0), afters[i]) << f.kind << " never fired";
     }
   }
 

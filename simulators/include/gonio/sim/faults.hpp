@@ -79,6 +79,12 @@ class FaultScript {
 
   const std::vector<Fault>& faults() const { return faults_; }
 
+  // What the script saw, for gonio-sim's final line: the events counted at each site ("modbus.1"
+  // the requests to unit 1, "axis.2" the moves of unit 2, "detector" the queries; where to put
+  // an `after`), and how many times each fault fired, in file order. Empty without faults.
+  std::map<std::string, std::int64_t> event_counts() const;
+  std::vector<std::int64_t> fired() const;
+
  private:
   // Counts per (site, unit); unit -1 holds the count of all events of the site, which faults
   // without a unit use. Probability draws hash (seed, fault, unit, event number), so they do

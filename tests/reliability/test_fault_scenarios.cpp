@@ -25,14 +25,15 @@ constexpr double kTimeScale = 300;  // rig seconds per wall second: a 30-point r
 constexpr int kMaxResumes = 20;  // an operator resuming at once, while a disconnect may still last
 
 // Events of each fault site over one run of the plan (gonio-sim's final line, "fault_script"
-// "events", 30 points): ~110 Modbus requests to the sample axis (unit 1: it is commanded only when
-// the incidence changes) and ~260 to the detector arm (unit 2), 60 moves of the arm (2 per point:
-// the backlash take-up then the target), ~65 detector queries. Fault positions are drawn inside
-// these, clear of homing.
+// "events", 30 points): 84-126 Modbus requests to the sample axis in the scenarios that do not
+// fault it (unit 1: it is commanded only when the incidence changes, so these are mostly polls,
+// and fewer the slower the machine: 84-94 under ASan) and 240-270 to the detector arm (unit 2),
+// 60 moves of the arm (2 per point: the backlash take-up then the target), ~65 detector queries.
+// Fault positions are drawn inside these; the arm's clear of homing.
 struct Range {
   int low, high;
 };
-constexpr Range kSampleRequests{40, 95};
+constexpr Range kSampleRequests{30, 65};
 constexpr Range kArmRequests{40, 170};
 constexpr Range kDetectorMoves{4, 50};
 constexpr Range kDetectorQueries{10, 45};

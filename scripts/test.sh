@@ -33,7 +33,6 @@ declare -A title=(
   [fuzz]="fuzz smoke: every libFuzzer target for a short run (build-fuzz/)"
 )
 jobs=${GONIO_JOBS:-$(nproc)}
-build_jobs=$jobs
 timeout=${GONIO_TEST_TIMEOUT:-600}
 
 usage() { awk 'NR > 1 && !/^#/ { exit } NR > 1 { sub(/^# ?/, ""); print }' "$0"; }  # the header comment
@@ -86,7 +85,7 @@ stage_setup() { bash scripts/setup.sh; }
 
 stage_build() {
   configure build
-  cmake --build build --parallel "$build_jobs"
+  cmake --build build --parallel "$jobs"
   run_ctest build
 }
 
@@ -99,7 +98,7 @@ stage_asan() {
   # verify_asan_link_order=0: umockdev-wrapper preloads libumockdev-preload and the pty tests
   # preload gonio_pty_shim, so libasan cannot come first in those processes' library lists (the
   # build needs it too: gtest_discover_tests runs the USBTMC test under umockdev-wrapper).
-  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build $build --parallel "$build_jobs"
+  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build $build --parallel "$jobs"
   reset_reports $build
   local reports=$root/$build/sanitizer-reports supp=$root/cmake/sanitizers
   export ASAN_OPTIONS="detect_leaks=1:halt_on_error=1:verify_asan_link_order=0:log_path=$reports/asan"
@@ -118,12 +117,12 @@ stage_asan() {
 stage_tsan() {
   local build=build-tsan
   configure $build -DGONIO_TSAN=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"
-  cmake --build $build --parallel "$build_jobs" --target gonio_concurrent_tests
+  cmake --build $build --parallel "$jobs" --target gonio_concurrent_tests
   # The end-to-end tests labelled "concurrent" are the ASan tree's executables (built by the asan
   # stage; here too when it did not run): what they test is the goniod and gonio-sim they start,
   # here the ThreadSanitizer ones, so the tree is not compiled a third time.
   configure_asan
-  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build build-asan --parallel "$build_jobs" --target gonio_concurrent_e2e
+  ASAN_OPTIONS=verify_asan_link_order=0 cmake --build build-asan --parallel "$jobs" --target gonio_concurrent_e2e
   reset_reports $build
   local reports=$root/$build/sanitizer-reports
   export TSAN_OPTIONS="halt_on_error=0:second_deadlock_stack=1:history_size=4:suppressions=$root/cmake/sanitizers/tsan.supp:log_path=$reports/tsan"
@@ -143,7 +142,7 @@ stage_tsan() {
   return $status
 }
 
-stage_fuzz() { FUZZ_BUILD_JOBS=$build_jobs bash scripts/fuzz.sh --smoke; }
+stage_fuzz() { FUZZ_BUILD_JOBS=$jobs bash scripts/fuzz.sh --smoke; }
 
 declare -A took=()
 summary() {

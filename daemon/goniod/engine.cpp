@@ -425,12 +425,11 @@ gd::Result<ga::Reading> Engine::read_detector(gd::Detector& d, int repeats, bool
 }
 
 ga::NoiseModel Engine::reduction_noise(const daemon::Plan& plan) const {
-  // The dark's spread as read noise; flicker is in each reading's spread (the reduction takes the
-  // larger of spread and model).
+  // The dark's spread as read noise; no flicker term: flicker is in each reading's spread (the
+  // reduction takes the larger of spread and model).
   ga::NoiseModel noise;
   noise.read_noise = refs_.dark_spread;
   noise.integration_time = plan.integration;
-  noise.relative = 0.0;
   return noise;
 }
 
@@ -526,7 +525,7 @@ gd::Status Engine::start_move(const ga::AxisAngles& target) {
     if (m.at_rest && std::abs(m.position - angle) <= config.in_position_window) continue;
     m.at_rest = false;
     if (auto st = hardware_.axis(k).move_to(angle); !st) return st;
-    if (std::isfinite(m.position)) m.legs = daemon::axis_leg_times(hardware_.axis_config(k), m.position, angle);
+    if (std::isfinite(m.position)) m.legs = daemon::axis_leg_times(config, m.position, angle);
     m.leg = 0;
     m.leg_started = rig_now();
     if (m.seen) m.seen = *m.seen + 1;  // the driver counts this move's first leg

@@ -196,7 +196,7 @@ void ggx_family_case(const char* name, double truth, double tolerance) {
     EXPECT_LT(r.relative_sigma, 0.01);
   }
   EXPECT_GT(references, 0);
-  const auto scaled = daemon::fit_stored_run(store, run, {{"models", {"ggx"}}, {"fit_scale", true}}, "test");
+  const auto scaled = fit_ggx(rig, run, {{"fit_scale", true}}, name, truth, t0);
   const auto& s = scaled.report.fits.at(0);
   ASSERT_TRUE(s.ok) << s.refusal;
   std::printf("FITCASE | %s free scale %.5f +- %.5f (references' part %.5f)\n", name, s.scale, s.scale_sigma,

@@ -14,14 +14,14 @@ endif()
 # test harness, the planner and the store; bench_analysis and bench_fit run as child programs
 # (scripts/perf.sh builds them; a row says n/a when one is missing).
 if(TARGET bench_perf AND TARGET gonio_test_support)
-  target_link_libraries(bench_perf PRIVATE gonio_daemon_common gonio_protocol gonio_test_support)
+  target_link_libraries(bench_perf PRIVATE gonio_planner gonio_store gonio_files gonio_protocol gonio_test_support)
   add_dependencies(bench_perf goniod gonio-sim)
   target_compile_definitions(bench_perf PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     BENCH_ANALYSIS_BIN="$<TARGET_FILE:bench_analysis>" BENCH_FIT_BIN="$<TARGET_FILE:bench_fit>")
 endif()
 # bench_error_vs_time runs gonio-sim + goniod through the end-to-end harness (tests/support) and
-# fits the stored runs (daemon/common).
+# fits the stored runs (daemon/files).
 if(TARGET bench_error_vs_time AND TARGET gonio_test_support)
-  target_link_libraries(bench_error_vs_time PRIVATE gonio_daemon_common gonio_protocol gonio_test_support)
+  target_link_libraries(bench_error_vs_time PRIVATE gonio_planner gonio_store gonio_files gonio_protocol gonio_test_support)
   add_dependencies(bench_error_vs_time goniod gonio-sim)
 endif()

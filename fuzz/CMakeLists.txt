@@ -11,16 +11,14 @@ if(NOT CMAKE_CXX_FLAGS MATCHES "fuzzer-no-link")
                   "coverage inside them. Use scripts/fuzz.sh, or set CMAKE_CXX_FLAGS as it does.")
 endif()
 
-# The plan parser (with the planner's point order, order.cpp) is compiled in from its source rather than through gonio_daemon_common, so the
-# fuzz build needs neither SQLite nor the store and exporters (less to build, less to break).
-add_library(gonio_fuzz_entry STATIC entry_points.cpp ${PROJECT_SOURCE_DIR}/daemon/common/src/plan.cpp
-  ${PROJECT_SOURCE_DIR}/daemon/common/src/order.cpp ${PROJECT_SOURCE_DIR}/daemon/common/src/rig_model.cpp)
-target_include_directories(gonio_fuzz_entry
-  PUBLIC ${CMAKE_CURRENT_SOURCE_DIR} ${PROJECT_SOURCE_DIR}/daemon/common/include)
+# The plan parser and the planner's point order come from gonio_planner, which needs neither SQLite
+# nor the store and exporters (less to build, less to break).
+add_library(gonio_fuzz_entry STATIC entry_points.cpp)
+target_include_directories(gonio_fuzz_entry PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_compile_definitions(gonio_fuzz_entry
   PRIVATE GONIO_EXAMPLE_RIG="${PROJECT_SOURCE_DIR}/rigs/single-interface.toml")
 target_link_libraries(gonio_fuzz_entry
-  PUBLIC gonio_protocol gonio_drivers gonio_analysis
+  PUBLIC gonio_planner gonio_protocol gonio_drivers gonio_analysis
   PRIVATE tomlplusplus::tomlplusplus gonio_warnings)
 
 set(GONIO_FUZZ_TARGETS protocol_decoder rig_parser plan_parser detector_reply modbus_status)

@@ -443,7 +443,7 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   s.Post(R"(/v1/runs/([^/]+)/pause)", command("pause"));
   s.Post(R"(/v1/runs/([^/]+)/resume)", command("resume"));
   s.Post(R"(/v1/runs/([^/]+)/abort)", command("abort"));
-  // Fits of a stored run (daemon/common fit_input.hpp): the body holds the settings that differ
+  // Fits of a stored run (daemon/files fit_input.hpp): the body holds the settings that differ
   // from the paper's protocol on the run's rig. The settings are checked here; the fit runs on
   // the fitter's thread while this handler waits up to fit_wait_ (gonioctl fit wants the answer),
   // then answers 202 with the job: GET /v1/runs/{id}/fits lists the fit when it is done.

@@ -12,7 +12,7 @@ foreach(src ${GONIO_INTEGRATION_TESTS})
 endforeach()
 # The files test reads exports back with the project's parsers and goniod's database directly.
 if(TARGET integration_test_files_e2e)
-  target_link_libraries(integration_test_files_e2e PRIVATE gonio_daemon_common SQLite::SQLite3)
+  target_link_libraries(integration_test_files_e2e PRIVATE gonio_files SQLite::SQLite3)
 endif()
 # Additive: the API security test speaks HTTP with its own headers and reads the database read-only.
 if(TARGET integration_test_api_auth)
@@ -21,5 +21,5 @@ endif()
 # Additive: the fit-on-completion test reads the live event stream and writes a run the way a
 # killed goniod leaves it.
 if(TARGET integration_test_fit_on_completion)
-  target_link_libraries(integration_test_fit_on_completion PRIVATE PkgConfig::HTTPLIB gonio_daemon_common)
+  target_link_libraries(integration_test_fit_on_completion PRIVATE PkgConfig::HTTPLIB gonio_files)
 endif()

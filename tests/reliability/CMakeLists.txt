@@ -2,7 +2,7 @@
 # with goniod and gonio-sim as real processes (tests/support/rig_harness.hpp). Label: reliability.
 add_library(gonio_reliability_checks STATIC reliability.cpp)
 target_include_directories(gonio_reliability_checks PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
-target_link_libraries(gonio_reliability_checks PUBLIC gonio_test_support gonio_protocol gonio_daemon_common
+target_link_libraries(gonio_reliability_checks PUBLIC gonio_test_support gonio_protocol gonio_planner gonio_store gonio_files
   PRIVATE SQLite::SQLite3 gonio_warnings)
 
 foreach(group fault_scenarios power_and_crash)

@@ -4,6 +4,7 @@
 #include <unistd.h>
 
 #include <cmath>
+#include <chrono>
 #include <csignal>
 #include <cstdio>
 #include <fstream>
@@ -230,6 +231,20 @@ int follow(ApiClient& client, std::int64_t id, const CommonOptions& o) {
 
   SigintGuard guard;
   bool aborting = false;
+  // The run's state is also read on its own connection every few seconds: the follow ends on the
+  // run's end whatever the stream does (a stalled or dropped stream cannot make it hang).
+  ApiClient watcher(client.config());
+  auto last_check = std::chrono::steady_clock::now();
+  auto run_ended = [&] {
+    const auto now = std::chrono::steady_clock::now();
+    if (now - last_check < std::chrono::seconds(2)) return false;
+    last_check = now;
+    const json run = watcher.get(path).json;
+    if (!terminal(str(run, "state"))) return false;
+    p.state = str(run, "state");
+    p.reason = str(run, "reason");
+    return true;
+  };
   while (!terminal(p.state)) {
     client.stream(
         "/v1/events?after=" + std::to_string(after),
@@ -239,7 +254,7 @@ int follow(ApiClient& client, std::int64_t id, const CommonOptions& o) {
           handle(event_id, kind, e);
           return !terminal(p.state);
         },
-        [] { return g_interrupted == 0; });
+        [&] { return g_interrupted == 0 && !run_ended(); });
     if (!g_interrupted) continue;
     g_interrupted = 0;
     if (aborting) continue;  // an abort was asked already: wait for its end
@@ -405,12 +420,21 @@ void add_client_commands(CLI::App& app, int& exit_code) {
     }));
   }
 
-  auto* estop = app.add_subcommand("estop", "emergency stop: stop every axis now, suspend the run");
+  auto* estop = app.add_subcommand("estop", "emergency stop: stop every axis now, pause the run");
   add_common_options(estop, o);
   estop->callback(guarded(exit_code, [] {
+    // A stop some controller did not confirm is an error reply (502): ClientError prints goniod's
+    // message, which names each such axis and says to stop it by hand.
     const json r = connect(o)->post("/v1/estop", json::object()).json;
-    if (o.json_out) std::cout << r.dump(2) << "\n";
-    else std::cout << "emergency stop sent: every axis stopped\n";
+    if (o.json_out) {
+      std::cout << r.dump(2) << "\n";
+      return int{kExitOk};
+    }
+    for (const auto& a : r.value("axes", json::array()))
+      std::cout << str(a, "axis") << ": stopped (confirmed by " << str(a, "controller") << ")\n";
+    std::cout << "emergency stop: every axis confirmed its stop";
+    if (integer(r, "run_id") > 0) std::cout << "; run " << integer(r, "run_id") << " is " << str(r, "run_state");
+    std::cout << "\nthe axes refuse motion until a run is resumed (gonioctl resume RUN), which homes them again\n";
     return int{kExitOk};
   }));
 

@@ -9,6 +9,7 @@
 #include <thread>
 
 #include "gonio/daemon/fit_input.hpp"
+#include "http_workers.hpp"
 #include "gonio/protocol/version.hpp"
 
 namespace gonio::goniod {
@@ -168,6 +169,28 @@ std::string media_type(const std::string& header) {
   return type;
 }
 
+// The answer to an emergency stop: each axis and whether its controller confirmed the stop; an
+// axis that did not is named in a 502 error saying to stop it by hand.
+void estop_reply(httplib::Response& res, const EstopOutcome& out) {
+  json axes = json::array();
+  for (const auto& a : out.report.axes) {
+    json one{{"axis", a.axis}, {"controller", a.controller}, {"confirmed", a.confirmed}, {"seconds", a.seconds}};
+    if (!a.confirmed) {
+      one["error"] = a.error;
+      one["action"] = "stop " + a.axis + " by hand: its controller's stop input, or its motor power";
+    }
+    axes.push_back(one);
+  }
+  json body = out.report.all_confirmed()
+                  ? json{{"accepted", "estop"}}
+                  : gp::to_json(gp::ErrorMessage{gp::ErrorCode::device_error, "emergency stop " + out.report.summary()});
+  body["confirmed"] = out.report.all_confirmed();
+  body["axes"] = axes;
+  body["run_id"] = out.run_id;
+  if (out.run_state) body["run_state"] = daemon::to_string(*out.run_state);
+  send(res, out.report.all_confirmed() ? 200 : gp::http_status(gp::ErrorCode::device_error), body);
+}
+
 json fit_json(const daemon::FitRecord& f) {
   json settings = json::parse(f.settings_json, nullptr, false);
   json result = json::parse(f.result_json, nullptr, false);
@@ -183,53 +206,17 @@ json fit_json(const daemon::FitRecord& f) {
 
 }  // namespace
 
-gp::EventMessage to_message(const daemon::EventRecord& e) {
-  gp::EventMessage m;
-  m.id = e.id;
-  m.run_id = e.run_id;
-  m.at = e.at.empty() ? "" : e.at;
-  m.kind = e.kind;
-  m.message = e.message;
-  m.data = json::parse(e.data_json.empty() ? "{}" : e.data_json, nullptr, false);
-  if (m.data.is_discarded()) m.data = json::object();
-  return m;
+Api::Api(const gp::Rig& rig, daemon::Store& store, Scheduler& scheduler, EventHub& hub, Fitter& fitter,
+         std::string token, ApiOptions options)
+    : rig_(rig), store_(store), scheduler_(scheduler), hub_(hub), fitter_(fitter), token_(std::move(token)),
+      options_(options), server_(std::make_unique<httplib::Server>()) {
+  add_routes();
 }
 
-void EventHub::publish(const daemon::EventRecord& event) {
-  {
-    std::lock_guard lock(mutex_);
-    // In id order: the engine and the fitter append to the store from their own threads.
-    auto at = recent_.end();
-    while (at != recent_.begin() && std::prev(at)->id > event.id) --at;
-    recent_.insert(at, to_message(event));
-    while (recent_.size() > 4096) recent_.pop_front();
-  }
-  changed_.notify_all();
-}
-
-std::vector<gp::EventMessage> EventHub::wait_after(std::int64_t after, int wait_ms) {
-  std::unique_lock lock(mutex_);
-  auto newer = [&] { return closed_ || (!recent_.empty() && recent_.back().id > after); };
-  changed_.wait_for(lock, std::chrono::milliseconds(wait_ms), newer);
-  std::vector<gp::EventMessage> out;
-  for (const auto& e : recent_)
-    if (e.id > after) out.push_back(e);
-  return out;
-}
-
-void EventHub::close() {
-  {
-    std::lock_guard lock(mutex_);
-    closed_ = true;
-  }
-  changed_.notify_all();
-}
-
-Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, Fitter& fitter,
-         std::string token, std::chrono::milliseconds fit_wait)
-    : rig_(rig), store_(store), engine_(engine), hub_(hub), fitter_(fitter), token_(std::move(token)),
-      fit_wait_(fit_wait), server_(std::make_unique<httplib::Server>()) {
+void Api::add_routes() {
   httplib::Server& s = *server_;
+  // A thread for every connection (http_workers.hpp): an estop never waits for a worker.
+  s.new_task_queue = [] { return new ElasticTaskQueue(); };
   s.set_payload_max_length(kMaxBody);
   s.set_exception_handler([](const httplib::Request&, httplib::Response& res, std::exception_ptr ep) {
     std::string what = "unexpected error";
@@ -279,6 +266,14 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
       }
     }
     const bool chunked = req.get_header_value("Transfer-Encoding").find("chunked") != std::string::npos;
+    if (req.method == "POST" && req.path == "/v1/estop") {
+      // At once, with whatever body or none (curl -d sends a form, a panic button may send
+      // anything): the body is not even read. Then the connection cannot carry another request.
+      estop_reply(res, scheduler_.emergency_stop());
+      const std::string length = req.get_header_value("Content-Length");
+      if (chunked || (!length.empty() && length != "0")) res.set_header("Connection", "close");
+      return R::Handled;
+    }
     if (!read && !chunked && !req.has_header("Content-Length")) {
       // RFC 9112 6.3: a request with neither Content-Length nor Transfer-Encoding has no body
       // (curl -X POST without -d). httplib 0.11 would read to end of stream instead and answer a
@@ -318,18 +313,18 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   });
 
   s.Get("/v1/status", [this](const httplib::Request&, httplib::Response& res) {
-    const EngineStatus st = engine_.status();
+    const RigStatus st = scheduler_.status();
     gp::StatusMessage m;
     m.software_version = gp::kSoftwareVersion;
     m.rig = rig_.name;
-    m.state = st.state;
+    m.state = to_string(st.activity);
     m.run_id = st.run_id;
-    m.points_done = st.points_done;
-    m.points_total = st.points_total;
-    m.rig_time = st.rig_time;
-    m.estimated_left = st.estimated_left;
-    m.last_bsdf = st.last_bsdf;
-    m.last_point = st.last_point;
+    m.points_done = st.progress.points_done;
+    m.points_total = st.progress.points_total;
+    m.rig_time = st.progress.rig_time;
+    m.estimated_left = st.progress.estimated_left;
+    m.last_bsdf = st.progress.last_bsdf;
+    m.last_point = st.progress.last_point;
     m.reason = st.reason;
     m.estopped = st.estopped;
     send(res, 200, m);
@@ -409,7 +404,7 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     try {
       plan = daemon::parse_plan(submit.plan_toml, name, rig_);
       daemon::EstimateOptions estimate;
-      estimate.poll_period = engine_.poll_period();  // the poll lag goniod will really have
+      estimate.poll_period = scheduler_.poll_period();  // the poll lag goniod will really have
       expanded = daemon::expand_plan(plan, rig_, estimate);
     } catch (const daemon::PlanError& e) {
       return send_error(res, gp::ErrorCode::plan_refused, e.what());
@@ -424,7 +419,7 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     check.integration = expanded.estimate.integration;
     check.references = expanded.estimate.references;
     if (submit.dry_run) return send(res, 200, json{{"dry_run", true}, {"plan", check}});
-    const std::int64_t id = engine_.submit(plan, expanded, submit.plan_toml);
+    const std::int64_t id = scheduler_.submit(plan, expanded, submit.plan_toml);
     send(res, 201, json{{"id", id}, {"plan", check}, {"run", to_message(*store_.run(id), false)}});
   });
   auto command = [this](const char* verb) {
@@ -433,11 +428,19 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
       if (!no_fields(req, res, verb_s)) return;
       const auto id = find_run(req, res, store_);
       if (!id) return;
-      const std::string refused = verb_s == "pause"    ? engine_.pause(*id)
-                                  : verb_s == "resume" ? engine_.resume(*id)
-                                                       : engine_.abort(*id);
-      if (!refused.empty()) return send_error(res, gp::ErrorCode::conflict, refused);
-      send(res, 202, json{{"id", *id}, {"accepted", verb_s}});
+      const CommandResult r = verb_s == "pause"    ? scheduler_.pause(*id)
+                              : verb_s == "resume" ? scheduler_.resume(*id)
+                                                   : scheduler_.abort(*id);
+      if (r.not_found) return send_error(res, gp::ErrorCode::not_found, r.message + " (gonioctl runs lists them)");
+      if (!r.accepted) {
+        // The refusal names the state found, in the message and as a field.
+        json body = gp::to_json(gp::ErrorMessage{gp::ErrorCode::conflict, r.message});
+        if (r.found) body["error"]["state"] = daemon::to_string(*r.found);
+        return send(res, gp::http_status(gp::ErrorCode::conflict), body);
+      }
+      json body{{"id", *id}, {"accepted", verb_s}};
+      if (r.found) body["was"] = daemon::to_string(*r.found);
+      send(res, 202, body);
     };
   };
   s.Post(R"(/v1/runs/([^/]+)/pause)", command("pause"));
@@ -445,7 +448,7 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
   s.Post(R"(/v1/runs/([^/]+)/abort)", command("abort"));
   // Fits of a stored run (daemon/files fit_input.hpp): the body holds the settings that differ
   // from the paper's protocol on the run's rig. The settings are checked here; the fit runs on
-  // the fitter's thread while this handler waits up to fit_wait_ (gonioctl fit wants the answer),
+  // the fitter's thread while this handler waits up to options_.fit_wait (gonioctl fit wants the answer),
   // then answers 202 with the job: GET /v1/runs/{id}/fits lists the fit when it is done.
   s.Post(R"(/v1/runs/([^/]+)/fits)", [this](const httplib::Request& req, httplib::Response& res) {
     const auto id = find_run(req, res, store_);
@@ -463,7 +466,10 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     }
     const auto job = fitter_.submit(*id, body);
     if (!job) return send_error(res, gp::ErrorCode::conflict, "the fitter's queue is full: wait for the queued fits (GET /v1/runs/" + std::to_string(*id) + "/fits) and try again");
-    const auto outcome = fitter_.wait(*job, fit_wait_);
+    // At most max_fit_waits requests wait for their fit at once; the others answer 202 at once.
+    std::optional<Fitter::Outcome> outcome;
+    if (fit_waits_.fetch_add(1) < options_.max_fit_waits) outcome = fitter_.wait(*job, options_.fit_wait);
+    fit_waits_.fetch_sub(1);
     if (!outcome)
       return send(res, 202, json{{"job", *job}, {"run_id", *id}, {"state", "queued"},
                                  {"wait", "GET /v1/runs/" + std::to_string(*id) + "/fits lists the fit when it is done; the event stream shows a 'fit' event"}});
@@ -482,35 +488,88 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     for (const auto& f : store_.fits(*id)) list.push_back(fit_json(f));
     send(res, 200, json{{"run_id", *id}, {"fits", list}});
   });
-  // The body is ignored: an emergency stop is never refused for its form.
   s.Post("/v1/estop", [this](const httplib::Request&, httplib::Response& res) {
-    engine_.emergency_stop();
-    send(res, 202, json{{"accepted", "estop"}});
+    // Taken in the pre-routing handler, before the body is read; this route only keeps the
+    // endpoint in httplib's table.
+    estop_reply(res, scheduler_.emergency_stop());
   });
+  // Server-sent events: every event after `after` (or the Last-Event-ID a reconnecting
+  // EventSource sends), from the store while they are older than the live buffer, then live.
   s.Get("/v1/events", [this](const httplib::Request& req, httplib::Response& res) {
     std::int64_t after = 0;
-    if (req.has_param("after")) {
-      const std::string text = req.get_param_value("after");
-      const bool zero = text == "0";
-      const auto id = zero ? std::optional<std::int64_t>(0) : parse_run_id(text);
-      if (!id) return send_error(res, gp::ErrorCode::bad_request, "'after' must be an event id (a whole number >= 0), not '" + echo(text) + "'");
-      after = *id;
+    for (const auto& [name, text] : {std::pair<std::string, std::string>{"after", req.get_param_value("after")},
+                                     {"Last-Event-ID", req.get_header_value("Last-Event-ID")}}) {
+      if (text.empty()) continue;
+      const auto id = text == "0" ? std::optional<std::int64_t>(0) : parse_run_id(text);
+      if (!id)
+        return send_error(res, gp::ErrorCode::bad_request,
+                          "'" + name + "' must be an event id (a whole number >= 0), not '" + echo(text) + "'");
+      after = std::max(after, *id);  // a reconnect's Last-Event-ID is past the first URL's after
+    }
+    if (streams_.fetch_add(1) >= options_.max_streams) {
+      streams_.fetch_sub(1);
+      res.set_header("Retry-After", "5");
+      return send_error(res, gp::ErrorCode::unavailable,
+                        std::to_string(options_.max_streams) +
+                            " live event streams are open already (each gonioctl --follow and each open web page "
+                            "holds one): close one, or read GET /v1/runs/{id}/events instead");
     }
     res.set_header("Cache-Control", "no-cache");
-    res.set_chunked_content_provider("text/event-stream", [this, after](size_t, httplib::DataSink& sink) mutable {
-      const auto events = hub_.wait_after(after, 1000);
-      if (events.empty()) {
-        const std::string ping = ": keep-alive\n\n";  // lets the server notice a gone client
-        return sink.write(ping.data(), ping.size());
-      }
-      for (const auto& e : events) {
-        const std::string frame = "id: " + std::to_string(e.id) + "\nevent: " + e.kind +
-                                  "\ndata: " + json(e).dump() + "\n\n";
-        if (!sink.write(frame.data(), frame.size())) return false;
-        after = e.id;
-      }
-      return true;
-    });
+    struct Follow {
+      std::int64_t last_id = 0;             // every stored event up to this id was sent
+      std::optional<std::uint64_t> seq;     // the live buffer's position, once caught up
+      bool started = false;
+    };
+    auto follow = std::make_shared<Follow>();
+    follow->last_id = after;
+    res.set_chunked_content_provider(
+        "text/event-stream",
+        [this, follow](size_t, httplib::DataSink& sink) {
+          auto write = [&](const std::string& text) { return sink.write(text.data(), text.size()); };
+          auto frame = [&](const gp::EventMessage& e) {
+            std::string out;
+            if (e.id != 0) out += "id: " + std::to_string(e.id) + "\n";  // unstored events carry none
+            out += "event: " + e.kind + "\ndata: " + json(e).dump() + "\n\n";
+            return write(out);
+          };
+          if (!follow->started) {
+            follow->started = true;
+            if (!write("retry: 1000\n\n")) return false;  // EventSource's reconnect delay
+          }
+          if (!follow->seq) {
+            follow->seq = hub_.locate(follow->last_id);
+            if (!follow->seq) {
+              // Older than the live buffer (or from before goniod started): from the store.
+              constexpr std::size_t kPage = 256;
+              const auto older = store_.events_after(follow->last_id, kPage);
+              for (const auto& e : older) {
+                if (!frame(to_message(e))) return false;
+                follow->last_id = e.id;
+              }
+              return true;  // next call: more from the store, or the buffer takes over
+            }
+          }
+          const auto batch = hub_.wait_after(*follow->seq, 1000);
+          if (batch.overrun) {  // this client fell behind the buffer: catch up from the store
+            follow->seq.reset();
+            return true;
+          }
+          if (batch.entries.empty()) {
+            if (batch.closed) {
+              sink.done();
+              return true;
+            }
+            return write(": keep-alive\n\n");  // lets the server notice a gone client
+          }
+          for (const auto& entry : batch.entries) {
+            follow->seq = entry.seq;
+            if (entry.event.id != 0 && entry.event.id <= follow->last_id) continue;  // sent from the store
+            if (!frame(entry.event)) return false;
+            if (entry.event.id != 0) follow->last_id = entry.event.id;
+          }
+          return true;
+        },
+        [this](bool) { streams_.fetch_sub(1); });
   });
 }
 

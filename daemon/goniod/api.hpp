@@ -1,19 +1,19 @@
 // goniod's HTTP API (docs/api.md): every path under /v1/, JSON bodies, a bearer token for every
-// call that moves hardware or writes data, server-sent events for progress. cpp-httplib serves it
-// on loopback by default.
+// call that moves hardware or writes data, server-sent events for progress. cpp-httplib serves it,
+// each connection on a thread of its own (http_workers.hpp), so neither live streams nor long
+// requests can hold the thread an emergency stop, pause or abort needs; the emergency stop is
+// taken before the request body is even read, whatever the body is.
 #pragma once
 
 #include <atomic>
 #include <chrono>
-#include <condition_variable>
-#include <deque>
 #include <memory>
-#include <mutex>
 #include <string>
 
-#include "engine.hpp"
+#include "events.hpp"
 #include "fitter.hpp"
 #include "gonio/protocol/messages.hpp"
+#include "scheduler.hpp"
 
 namespace httplib {
 class Server;
@@ -21,28 +21,18 @@ class Server;
 
 namespace gonio::goniod {
 
-// Fan-out of events to the live streams; each stream keeps a bounded backlog.
-class EventHub {
- public:
-  void publish(const daemon::EventRecord& event);
-  // Events with id > after, waiting up to `wait_ms` for one; empty on timeout.
-  std::vector<protocol::EventMessage> wait_after(std::int64_t after, int wait_ms);
-  void close();
+class ElasticTaskQueue;
 
- private:
-  std::mutex mutex_;
-  std::condition_variable changed_;
-  std::deque<protocol::EventMessage> recent_;  // the last few thousand, in id order
-  bool closed_ = false;
+struct ApiOptions {
+  std::chrono::milliseconds fit_wait{25000};  // POST .../fits waits this long for the fit, then 202
+  int max_streams = 32;    // live event streams (GET /v1/events); beyond: 503
+  int max_fit_waits = 4;   // POST .../fits requests waiting for their fit at once; beyond: 202 at once
 };
-
-protocol::EventMessage to_message(const daemon::EventRecord& e);
 
 class Api {
  public:
-  // Fits (POST /v1/runs/{id}/fits) run on `fitter`; the handler waits for them up to fit_wait.
-  Api(const protocol::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub, Fitter& fitter,
-      std::string token, std::chrono::milliseconds fit_wait = std::chrono::seconds(25));
+  Api(const protocol::Rig& rig, daemon::Store& store, Scheduler& scheduler, EventHub& hub, Fitter& fitter,
+      std::string token, ApiOptions options = {});
   ~Api();
   // Binds host:port (port 0: any free port); returns the bound port or throws.
   int bind(const std::string& host, int port);
@@ -50,14 +40,18 @@ class Api {
   void stop();
 
  private:
+  void add_routes();
+
   const protocol::Rig& rig_;
   daemon::Store& store_;
-  Engine& engine_;
+  Scheduler& scheduler_;
   EventHub& hub_;
   Fitter& fitter_;
   std::string token_;
-  std::chrono::milliseconds fit_wait_;
+  ApiOptions options_;
   std::unique_ptr<httplib::Server> server_;
+  std::atomic<int> streams_{0};
+  std::atomic<int> fit_waits_{0};
   std::atomic<bool> served_{false};  // serve() has returned
 };
 

@@ -8,6 +8,7 @@
 #include <set>
 #include <stdexcept>
 
+#include "events.hpp"
 #include "gonio/daemon/fit_input.hpp"
 #include "gonio/protocol/rig.hpp"
 
@@ -65,8 +66,8 @@ std::vector<json> fit_requests_for_plan(const daemon::FitOnCompletion& fit,
   return out;
 }
 
-Fitter::Fitter(daemon::Store& store, Publish publish, std::string software_version, std::size_t max_queued)
-    : store_(store), publish_(std::move(publish)), software_version_(std::move(software_version)),
+Fitter::Fitter(daemon::Store& store, EventLog& events, std::string software_version, std::size_t max_queued)
+    : store_(store), events_(events), software_version_(std::move(software_version)),
       max_queued_(max_queued) {}
 
 Fitter::~Fitter() { stop(); }
@@ -78,14 +79,18 @@ void Fitter::start() {
   } catch (const std::exception& e) {
     spdlog::warn("fitter: cannot look for fits owed since goniod last stopped: {}", e.what());
   }
-  std::lock_guard lock(mutex_);
-  if (thread_.joinable()) return;
-  stopping_ = false;
-  for (std::int64_t run_id : owed) {
-    emit(run_id, "fit owed since goniod last stopped: queued", json{{"state", "queued"}, {"origin", "plan"}});
-    // A backlog from the last shutdown: queued past max_queued_, which bounds what clients add.
-    queue_.push_back(Job{next_job_++, run_id, std::nullopt});
+  {
+    std::lock_guard lock(mutex_);
+    if (thread_.joinable()) return;
   }
+  // Announced before they are queued, and outside the queue's lock: an event is published under
+  // the event sequence's lock, whose observer (on_event) takes the queue's lock.
+  for (std::int64_t run_id : owed)
+    emit(run_id, "fit owed since goniod last stopped: queued", json{{"state", "queued"}, {"origin", "plan"}});
+  std::lock_guard lock(mutex_);
+  stopping_ = false;
+  // A backlog from the last shutdown: queued past max_queued_, which bounds what clients add.
+  for (std::int64_t run_id : owed) queue_.push_back(Job{next_job_++, run_id, std::nullopt});
   thread_ = std::thread([this] { worker(); });
 }
 
@@ -253,18 +258,7 @@ Fitter::Outcome Fitter::run_fit(std::int64_t run_id, const json& request, const 
 }
 
 void Fitter::emit(std::int64_t run_id, const std::string& message, const json& data) {
-  daemon::EventRecord e;
-  e.run_id = run_id;
-  e.kind = "fit";
-  e.message = message;
-  e.data_json = data.dump();
-  e.at = daemon::utc_timestamp();
-  try {
-    e.id = store_.append_event(e);
-  } catch (const daemon::StoreError&) {
-    // A full disk must not hide the event from live subscribers (as the engine does).
-  }
-  if (publish_) publish_(e);
+  events_.append(run_id, "fit", message, data.dump());
 }
 
 }  // namespace gonio::goniod

@@ -23,6 +23,8 @@
 
 namespace gonio::goniod {
 
+class EventLog;
+
 // The fit requests (fit_settings_from_json fields) for a plan's [fit] table: models as given,
 // point_model as aperture "point"; no incidence: the default (normal incidence); one incidence:
 // that one; every incidence the plan measures: selection "all"; any other subset: one fit per
@@ -32,9 +34,8 @@ std::vector<nlohmann::json> fit_requests_for_plan(const daemon::FitOnCompletion&
 
 class Fitter {
  public:
-  // `publish` receives every event after the store has it (the live stream and the log).
-  using Publish = std::function<void(const daemon::EventRecord&)>;
-  Fitter(daemon::Store& store, Publish publish, std::string software_version, std::size_t max_queued = 8);
+  // Every fit event goes out through `events` (the store's log and the live stream, in sequence).
+  Fitter(daemon::Store& store, EventLog& events, std::string software_version, std::size_t max_queued = 8);
   ~Fitter();  // stop()
   Fitter(const Fitter&) = delete;
   Fitter& operator=(const Fitter&) = delete;
@@ -81,7 +82,7 @@ class Fitter {
   std::optional<std::int64_t> enqueue(std::int64_t run_id, std::optional<nlohmann::json> request);
 
   daemon::Store& store_;
-  Publish publish_;
+  EventLog& events_;
   std::string software_version_;
   std::size_t max_queued_;
 

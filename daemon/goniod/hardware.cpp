@@ -1,5 +1,6 @@
 #include "hardware.hpp"
 
+#include <algorithm>
 #include <chrono>
 #include <thread>
 
@@ -189,13 +190,50 @@ Status Hardware::home_all(double timeout_seconds, const std::function<bool()>& c
   }
 }
 
-Status Hardware::emergency_stop() {
-  Status result = gd::ok_status();
-  for (size_t k = 0; k < axes_.size(); ++k) {
-    if (!axes_[k]) continue;
-    if (auto st = axes_[k]->emergency_stop(); !st && result) result = st;
-  }
-  return result;
+bool EstopReport::all_confirmed() const {
+  return std::all_of(axes.begin(), axes.end(), [](const AxisStopResult& a) { return a.confirmed; });
+}
+
+std::string EstopReport::summary() const {
+  if (all_confirmed()) return "every axis stopped (each controller confirmed)";
+  std::string out = "NOT CONFIRMED:";
+  for (const auto& a : axes)
+    if (!a.confirmed) out += " " + a.axis + " (" + a.controller + ": " + a.error + ");";
+  out += " stop those axes by hand (the controller's stop input or its motor power)";
+  return out;
+}
+
+EstopReport Hardware::emergency_stop() {
+  EstopReport report;
+  report.axes.resize(axes_.size());
+  const auto t0 = std::chrono::steady_clock::now();
+  auto stop_axis = [&](std::size_t k) {
+    AxisStopResult& r = report.axes[k];
+    r.axis = rig_.axes[k].name;
+    r.controller = "unit " + std::to_string(rig_.axes[k].unit) + ", " + rig_.axes[k].endpoint;
+    if (!axes_[k]) {
+      r.error = "its link could not be created, so goniod never reached it";
+    } else if (auto st = axes_[k]->emergency_stop(); st) {
+      r.confirmed = true;
+    } else {
+      r.error = st.error().describe();
+    }
+    r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
+  };
+  // One thread a link: a stop never waits for another controller's. On one link the stops go
+  // out in a row (they share the wire), in the rig file's order.
+  std::vector<std::vector<std::size_t>> by_link(links_.size() + 1);
+  for (std::size_t k = 0; k < axes_.size(); ++k)
+    by_link[k < axis_link_.size() ? axis_link_[k] : links_.size()].push_back(k);
+  std::vector<std::thread> threads;
+  for (std::size_t l = 1; l < by_link.size(); ++l)
+    if (!by_link[l].empty())
+      threads.emplace_back([&, l] {
+        for (std::size_t k : by_link[l]) stop_axis(k);
+      });
+  for (std::size_t k : by_link[0]) stop_axis(k);  // the first link on this thread
+  for (auto& t : threads) t.join();
+  return report;
 }
 
 void Hardware::release_emergency_stop() {

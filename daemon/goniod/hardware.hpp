@@ -24,6 +24,20 @@ using drivers::Status;
 // file's settle time is rig seconds, time_scale of them to a wall second.
 drivers::ScpiDetectorOptions detector_options(const protocol::DetectorConfig& c, double time_scale);
 
+// What one emergency stop did, axis by axis.
+struct AxisStopResult {
+  std::string axis;        // the rig file's name
+  std::string controller;  // "unit 1, tcp 127.0.0.1:15020"
+  bool confirmed = false;  // the controller acknowledged the stop command
+  std::string error;       // when not confirmed: what failed
+  double seconds = 0;      // from the request to the controller's acknowledgement (or the failure)
+};
+struct EstopReport {
+  std::vector<AxisStopResult> axes;
+  bool all_confirmed() const;
+  std::string summary() const;  // "every axis stopped" or which to stop by hand
+};
+
 class Hardware {
  public:
   // Creates the drivers; connects nothing yet. time_scale: rig seconds per wall second (goniod's
@@ -38,16 +52,18 @@ class Hardware {
   Status home_all(double timeout_seconds, const std::function<bool()>& cancelled);
 
   std::size_t axis_count() const { return axes_.size(); }
-  drivers::modbus::ModbusAxis& axis(std::size_t k) { return *axes_[k]; }
+  drivers::Axis& axis(std::size_t k) { return *axes_[k]; }
   const protocol::AxisConfig& axis_config(std::size_t k) const { return rig_.axes[k]; }
   drivers::Detector& detector() { return *detector_; }
   drivers::Detector* monitor() { return monitor_.get(); }
 
-  // CONTROL = 5 on every axis, each attempted even if another fails. Thread-safe against a
-  // move in progress: each link serialises requests, so this lands within one request time.
-  // Every axis then refuses motion (homing included) until release_emergency_stop(), which the
-  // operator's resume calls.
-  Status emergency_stop();
+  // Stops every axis at once: the axes of each link in parallel with the other links' (one thread
+  // a link; on one link the stops follow each other on the wire), each attempted whatever the
+  // others do, none waiting for a poll, a retry or a reconnect of the engine's (the drivers'
+  // urgent path). Each result says whether its controller confirmed the stop. Every axis then
+  // refuses motion (homing included) until release_emergency_stop(), which the operator's resume
+  // calls. Safe from any thread while the engine moves and polls.
+  EstopReport emergency_stop();
   void release_emergency_stop();
 
   // "sample (unit 1, tcp 127.0.0.1:15020)": for messages.
@@ -60,7 +76,7 @@ class Hardware {
  private:
   const protocol::Rig& rig_;
   std::vector<std::shared_ptr<drivers::modbus::ModbusLink>> links_;
-  std::vector<std::unique_ptr<drivers::modbus::ModbusAxis>> axes_;
+  std::vector<std::unique_ptr<drivers::Axis>> axes_;
   std::vector<std::size_t> axis_link_;
   std::unique_ptr<drivers::Detector> detector_;
   std::unique_ptr<drivers::Detector> monitor_;

@@ -7,6 +7,10 @@
 #include <signal.h>
 #include <spdlog/sinks/stdout_color_sinks.h>
 #include <spdlog/spdlog.h>
+#include <arpa/inet.h>
+#include <netdb.h>
+#include <netinet/in.h>
+#include <sys/socket.h>
 #include <sys/stat.h>
 #include <unistd.h>
 
@@ -20,12 +24,13 @@
 #include <thread>
 
 #include "api.hpp"
-#include "engine.hpp"
+#include "events.hpp"
 #include "fitter.hpp"
 #include "gonio/daemon/store.hpp"
 #include "gonio/protocol/rig.hpp"
 #include "gonio/protocol/version.hpp"
 #include "hardware.hpp"
+#include "scheduler.hpp"
 
 #if GONIO_HAVE_SYSTEMD
 #include <systemd/sd-daemon.h>
@@ -108,6 +113,30 @@ class SystemdNotifier {
   std::thread watchdog_;
 };
 
+// Whether `host` names this machine's loopback only: 127.0.0.0/8, ::1, or a name that resolves to
+// nothing else ("localhost"). 0.0.0.0 and :: are every interface.
+bool is_loopback(const std::string& host) {
+  addrinfo hints{};
+  hints.ai_family = AF_UNSPEC;
+  hints.ai_socktype = SOCK_STREAM;
+  addrinfo* found = nullptr;
+  if (::getaddrinfo(host.c_str(), nullptr, &hints, &found) != 0 || !found) return false;
+  bool loopback = true;
+  for (addrinfo* a = found; a; a = a->ai_next) {
+    if (a->ai_family == AF_INET) {
+      const auto* in = reinterpret_cast<const sockaddr_in*>(a->ai_addr);
+      loopback = loopback && (ntohl(in->sin_addr.s_addr) >> 24) == 127;
+    } else if (a->ai_family == AF_INET6) {
+      const auto* in6 = reinterpret_cast<const sockaddr_in6*>(a->ai_addr);
+      loopback = loopback && IN6_IS_ADDR_LOOPBACK(&in6->sin6_addr);
+    } else {
+      loopback = false;
+    }
+  }
+  ::freeaddrinfo(found);
+  return loopback;
+}
+
 }  // namespace
 
 int main(int argc, char** argv) {
@@ -121,6 +150,10 @@ int main(int argc, char** argv) {
   app.add_option("--time-scale", time_scale,
                  "rig seconds per wall second: 1 on hardware; gonio-sim's --time-scale on a simulated rig")
       ->check(CLI::Range(1e-3, 1e4));
+  bool allow_remote = false;
+  app.add_flag("--allow-remote", allow_remote,
+               "allow --listen on an address other than loopback (prints who can then reach the rig; "
+               "put a TLS proxy in front: docs/install.md)");
   app.set_version_flag("--version", std::string("goniod ") + gonio::protocol::kSoftwareVersion);
   try {
     app.parse(argc, argv);
@@ -162,6 +195,18 @@ int main(int argc, char** argv) {
   try {
     token = read_token(token_file);
     where = gonio::protocol::split_host_port(listen);
+    if (!is_loopback(where.host)) {
+      if (!allow_remote)
+        throw std::runtime_error("--listen " + listen +
+                                 " is not a loopback address: anyone who can reach it could read the rig's data, "
+                                 "and the token travels in clear text. Listen on 127.0.0.1 behind a TLS proxy "
+                                 "(docs/install.md), or add --allow-remote if you mean it");
+      std::fprintf(stderr,
+                   "goniod: WARNING: listening on %s: every host that can reach this address on port %d can read "
+                   "the runs and the rig, and whoever holds the token can move the axes; the token and the data "
+                   "travel unencrypted. Put a TLS proxy in front (docs/install.md) or a firewall around it.\n",
+                   listen.c_str(), where.port);
+    }
   } catch (const std::exception& e) {
     std::fprintf(stderr, "goniod: %s\n", e.what());
     return 2;
@@ -178,23 +223,23 @@ int main(int argc, char** argv) {
       }
     }, time_scale);
     gonio::goniod::EventHub hub;
-    auto publish = [&hub](const gonio::daemon::EventRecord& e) {
+    // Every event in one sequence (events.hpp); the log line and the fitter see each in order.
+    gonio::goniod::Fitter* fitter_of_events = nullptr;
+    gonio::goniod::EventLog events(store, hub, [&fitter_of_events](const gonio::daemon::EventRecord& e) {
       spdlog::info("run {}: {}: {}", e.run_id, e.kind, e.message);
-      hub.publish(e);
-    };
-    // Fits run on their own thread; a run's completion (the engine's "completed" state event)
-    // queues the fit its plan's [fit] asks for.
-    gonio::goniod::Fitter fitter(store, publish, gonio::protocol::kSoftwareVersion);
-    gonio::goniod::EngineOptions options;
+      // A run's completion (its "completed" state event) queues the fit its plan's [fit] asks for.
+      if (fitter_of_events) fitter_of_events->on_event(e);
+    });
+    // Fits run on their own thread.
+    gonio::goniod::Fitter fitter(store, events, gonio::protocol::kSoftwareVersion);
+    fitter_of_events = &fitter;
+    gonio::goniod::SchedulerOptions options;
     options.time_scale = time_scale;
-    gonio::goniod::Engine engine(rig, hardware, store, [&publish, &fitter](const gonio::daemon::EventRecord& e) {
-      publish(e);
-      fitter.on_event(e);
-    }, options);
-    gonio::goniod::Api api(rig, store, engine, hub, fitter, token);
+    gonio::goniod::Scheduler scheduler(rig, hardware, store, events, options);
+    gonio::goniod::Api api(rig, store, scheduler, hub, fitter, token);
     const int port = api.bind(where.host, where.port);
     fitter.start();
-    engine.start();
+    scheduler.start();
 
     std::thread signals([&] {
       int sig = 0;
@@ -214,8 +259,8 @@ int main(int argc, char** argv) {
     spdlog::info("goniod {} serving {} on {}:{}", gonio::protocol::kSoftwareVersion, rig.name, where.host, port);
     api.serve();
     systemd.stopping();
-    engine.shutdown();
-    fitter.stop();  // after the engine: no completion can queue a fit any more
+    scheduler.shutdown();
+    fitter.stop();  // after the scheduler: no completion can queue a fit any more
     if (signals.joinable()) {
       pthread_kill(signals.native_handle(), SIGTERM);  // wakes sigwait if the API stopped by itself
       signals.join();

@@ -15,6 +15,8 @@ const char* to_string(ErrorCode code) {
     case ErrorCode::too_large: return "too_large";
     case ErrorCode::plan_refused: return "plan_refused";
     case ErrorCode::internal: return "internal";
+    case ErrorCode::device_error: return "device_error";
+    case ErrorCode::unavailable: return "unavailable";
   }
   return "internal";
 }
@@ -30,6 +32,8 @@ int http_status(ErrorCode code) {
     case ErrorCode::too_large: return 413;
     case ErrorCode::plan_refused: return 422;
     case ErrorCode::internal: return 500;
+    case ErrorCode::device_error: return 502;
+    case ErrorCode::unavailable: return 503;
   }
   return 500;
 }
@@ -50,7 +54,8 @@ std::optional<ErrorMessage> error_from_json(const nlohmann::json& j) {
   const std::string code = text("code", "internal");
   for (ErrorCode c : {ErrorCode::bad_request, ErrorCode::unauthorized, ErrorCode::not_found,
                       ErrorCode::method_not_allowed, ErrorCode::conflict, ErrorCode::too_large,
-                      ErrorCode::unsupported_media_type, ErrorCode::plan_refused, ErrorCode::internal})
+                      ErrorCode::unsupported_media_type, ErrorCode::plan_refused, ErrorCode::internal,
+                      ErrorCode::device_error, ErrorCode::unavailable})
     if (code == to_string(c)) out.code = c;
   out.message = text("message", "");
   return out;

@@ -23,6 +23,8 @@ enum class ErrorCode {
   unsupported_media_type,  // 415: a body that is not Content-Type: application/json
   plan_refused,     // 422: the plan does not fit the rig (nothing moved)
   internal,         // 500
+  device_error,     // 502: a device did not confirm a command (an emergency stop not confirmed by every axis)
+  unavailable,      // 503: a limit is reached (live event streams): try again later
 };
 const char* to_string(ErrorCode code);
 int http_status(ErrorCode code);

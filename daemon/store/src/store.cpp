@@ -5,6 +5,7 @@
 #include <chrono>
 #include <sqlite3.h>
 
+#include <algorithm>
 #include <array>
 #include <mutex>
 #include <string_view>
@@ -209,6 +210,26 @@ struct Store::Impl {
 
 const char* to_string(RunState state) { return kStateNames[static_cast<size_t>(state)]; }
 
+const std::vector<TransitionRule>& transition_table() {
+  using S = RunState;
+  using T = RunTransition;
+  static const std::vector<TransitionRule> table = {
+      {T::start, {S::queued}, S::running, "the scheduler takes a queued run"},
+      {T::pause, {S::queued, S::running}, S::paused, "the operator (or the emergency stop) pauses it"},
+      {T::resume, {S::paused, S::suspended}, S::running, "the operator resumes it"},
+      {T::suspend, {S::running}, S::suspended, "a device or store fault"},
+      {T::complete, {S::running}, S::completed, "every point stored"},
+      {T::abort, {S::queued, S::running, S::paused, S::suspended}, S::aborted, "the operator aborts it"},
+      {T::fail, {S::queued, S::running, S::paused, S::suspended}, S::failed, "the stored plan no longer parses"},
+  };
+  return table;
+}
+const TransitionRule& rule_of(RunTransition t) { return transition_table()[static_cast<size_t>(t)]; }
+const char* to_string(RunTransition t) {
+  static const char* names[] = {"start", "pause", "resume", "suspend", "complete", "abort", "fail"};
+  return names[static_cast<size_t>(t)];
+}
+
 std::optional<RunState> run_state_from_string(const std::string& name) {
   for (size_t k = 0; k < kStateNames.size(); ++k)
     if (name == kStateNames[k]) return static_cast<RunState>(k);
@@ -380,6 +401,57 @@ std::int64_t Store::set_state(std::int64_t run_id, RunState state, const std::st
   return event_id;
 }
 
+TransitionResult Store::transition(std::int64_t run_id, RunTransition t, const std::string& reason,
+                                   const EventRecord* event) {
+  std::lock_guard lock(impl_->mutex);
+  Impl::Transaction tx(*impl_);
+  TransitionResult r;
+  {
+    Impl::Statement q(*impl_, "SELECT state FROM runs WHERE id = ?");
+    q.bind(1, run_id);
+    if (!q.step("read state")) throw StoreError("transition of run " + std::to_string(run_id), SQLITE_NOTFOUND, "no such run");
+    r.found = run_state_from_string(q.text(0)).value_or(RunState::failed);
+  }
+  const auto& rule = rule_of(t);
+  if (std::find(rule.from.begin(), rule.from.end(), r.found) == rule.from.end()) return r;
+  {
+    Impl::Statement s(*impl_, "UPDATE runs SET state = ?, reason = ?, updated_at = strftime('%Y-%m-%dT%H:%M:%fZ','now') WHERE id = ?");
+    s.bind(1, std::string(to_string(rule.to))).bind(2, reason).bind(3, run_id);
+    s.step("set run state");
+  }
+  r.applied = true;
+  r.event_id = event ? impl_->insert_event(*event) : 0;
+  tx.commit();
+  return r;
+}
+
+std::vector<RunSummary> Store::runs_in_states(std::initializer_list<RunState> states) const {
+  std::vector<RunSummary> out;
+  for (auto& r : runs())
+    if (std::find(states.begin(), states.end(), r.state) != states.end()) out.push_back(r);
+  return out;
+}
+
+std::vector<EventRecord> Store::events_after(std::int64_t after_id, std::size_t limit) const {
+  std::lock_guard lock(impl_->mutex);
+  Impl::Statement s(*impl_, "SELECT id, run_id, at, kind, message, data_json FROM events WHERE id > ? ORDER BY id LIMIT ?");
+  s.bind(1, after_id).bind(2, static_cast<std::int64_t>(limit));
+  std::vector<EventRecord> out;
+  while (s.step("list events")) {
+    EventRecord e;
+    e.id = s.i64(0); e.run_id = s.i64(1); e.at = s.text(2); e.kind = s.text(3); e.message = s.text(4); e.data_json = s.text(5);
+    out.push_back(std::move(e));
+  }
+  return out;
+}
+
+std::int64_t Store::last_event_id() const {
+  std::lock_guard lock(impl_->mutex);
+  Impl::Statement s(*impl_, "SELECT COALESCE(MAX(id), 0) FROM events");
+  s.step("last event id");
+  return s.i64(0);
+}
+
 std::int64_t Store::commit_sample(const SampleRecord& x, std::int64_t next_cursor,
                                   const EventRecord* event) {
   std::lock_guard lock(impl_->mutex);
@@ -400,9 +472,10 @@ std::int64_t Store::commit_sample(const SampleRecord& x, std::int64_t next_curso
   {
     Impl::Statement c(*impl_,
                       "UPDATE runs SET cursor = ?, "
-                      "updated_at = strftime('%Y-%m-%dT%H:%M:%fZ','now') WHERE id = ?");
+                      "updated_at = strftime('%Y-%m-%dT%H:%M:%fZ','now') WHERE id = ? AND state = 'running'");
     c.bind(1, next_cursor).bind(2, x.run_id);
     c.step("advance run cursor");
+    if (sqlite3_changes(impl_->db) != 1) throw RunNotRunning("run " + std::to_string(x.run_id) + " is no longer running", RunState::aborted);
   }
   const std::int64_t event_id = event ? impl_->insert_event(*event) : 0;
   tx.commit();

@@ -5,11 +5,14 @@
 #pragma once
 
 #include <cstdint>
+#include <initializer_list>
 #include <memory>
 #include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
+
+#include "gonio/daemon/run_state.hpp"
 
 namespace gonio::daemon {
 
@@ -28,10 +31,18 @@ class StoreError : public std::runtime_error {
   std::string text_;
 };
 
-enum class RunState { queued, running, paused, suspended, completed, aborted, failed };
-const char* to_string(RunState state);
-std::optional<RunState> run_state_from_string(const std::string& name);
-bool is_terminal(RunState state);
+class RunNotRunning : public StoreError {
+ public:
+  RunNotRunning(const std::string& what, RunState found) : StoreError(what, 0, "run not running"), found_(found) {}
+  RunState found() const { return found_; }
+ private:
+  RunState found_;
+};
+struct TransitionResult {
+  bool applied = false;
+  RunState found = RunState::queued;
+  std::int64_t event_id = 0;
+};
 
 struct PlannedPoint {
   std::int64_t index = 0;        // order of measurement
@@ -64,6 +75,7 @@ struct RunRecord {
   std::int64_t point_count = 0;
   std::int64_t sample_count = 0;
 };
+using RunSummary = RunRecord;
 
 // Quality flags of a sample (bit field, stored as an integer).
 enum SampleFlag : std::uint32_t {
@@ -152,6 +164,11 @@ class Store {
   // new state sees its event too); the event's id is returned, else 0.
   std::int64_t set_state(std::int64_t run_id, RunState state, const std::string& reason,
                          const EventRecord* event = nullptr);
+  TransitionResult transition(std::int64_t run_id, RunTransition t, const std::string& reason,
+                              const EventRecord* event = nullptr);
+  std::vector<RunSummary> runs_in_states(std::initializer_list<RunState> states) const;
+  std::vector<EventRecord> events_after(std::int64_t after_id, std::size_t limit) const;
+  std::int64_t last_event_id() const;
 
   // Stores a sample and advances the run's cursor past it, atomically. A second sample for the
   // same point throws StoreError with duplicate() true and changes nothing.

@@ -46,6 +46,10 @@ class Axis {
   virtual Status move_to(double target) = 0;   // starts a move (with backlash take-up)
   virtual Status stop() = 0;                   // decelerates at once
   virtual Result<AxisState> poll() = 0;
+  // SHIM (lead's worktree): wt/estop's trait replaces these.
+  virtual Status emergency_stop() = 0;
+  virtual void release_emergency_stop() = 0;
+  virtual Status clear_faults() = 0;
 };
 
 }  // namespace gonio::drivers

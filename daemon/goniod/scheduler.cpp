@@ -98,12 +98,11 @@ daemon::TransitionResult Scheduler::transition(std::int64_t run_id, RunTransitio
   return result;
 }
 
-CommandResult Scheduler::refused(std::int64_t run_id, const daemon::TransitionResult& r, const char* verb) const {
+CommandResult Scheduler::refused(std::int64_t run_id, const daemon::TransitionResult& r, RunTransition t) const {
   CommandResult out;
   out.found = r.found;
-  const auto& rule = daemon::rule_of(daemon::RunTransition{});
-  (void)rule;
-  out.message = "run " + std::to_string(run_id) + " is " + daemon::to_string(r.found) + ": " + verb;
+  out.message = "run " + std::to_string(run_id) + " is " + daemon::to_string(r.found) + ": " + daemon::to_string(t) +
+                " applies only to a " + states_text(daemon::rule_of(t).from) + " run";
   return out;
 }
 
@@ -152,7 +151,7 @@ CommandResult Scheduler::pause(std::int64_t run_id) {
   const auto r = transition(run_id, RunTransition::pause, "paused by the operator; resume to continue at the next point",
                             "paused");
   if (!r.applied)
-    return refused(run_id, r, "only a queued or running run can be paused");
+    return refused(run_id, r, RunTransition::pause);
   // A run being measured stops at once; the point in flight is measured again on resume.
   if (r.found == RunState::running) control_.interrupt(RunControl::Stop::pause, run_id);
   return CommandResult{true, false, r.found, {}};
@@ -179,7 +178,7 @@ CommandResult Scheduler::resume(std::int64_t run_id) {
                            std::string("cannot write to the database: ") + e.what() +
                                " - free disk space or fix the database, then resume again"};
     }
-    if (!r.applied) return refused(run_id, r, "only a paused or suspended run can be resumed");
+    if (!r.applied) return refused(run_id, r, RunTransition::resume);
   }
   // The operator's resume releases an emergency stop; the axes are homed again before they move.
   control_.clear_estop();
@@ -195,7 +194,7 @@ CommandResult Scheduler::resume(std::int64_t run_id) {
 CommandResult Scheduler::abort(std::int64_t run_id) {
   if (!store_.run(run_id)) return CommandResult{false, true, std::nullopt, "no run " + std::to_string(run_id)};
   const auto r = transition(run_id, RunTransition::abort, "aborted by the operator", "aborted");
-  if (!r.applied) return refused(run_id, r, "it has already ended");
+  if (!r.applied) return refused(run_id, r, RunTransition::abort);
   if (r.found == RunState::running) control_.interrupt(RunControl::Stop::abort, run_id);
   {
     std::lock_guard lock(mutex_);

@@ -100,7 +100,7 @@ class Scheduler {
   void suspend(std::int64_t run_id, daemon::RunTransition t, const std::string& reason);
   void hold(std::int64_t run_id, const std::string& reason);
   void set_activity(Activity a, std::int64_t run_id = -1, const std::string* reason = nullptr);
-  CommandResult refused(std::int64_t run_id, const daemon::TransitionResult& r, const char* verb) const;
+  CommandResult refused(std::int64_t run_id, const daemon::TransitionResult& r, daemon::RunTransition t) const;
 
   const protocol::Rig& rig_;
   Hardware& hardware_;

@@ -223,6 +223,7 @@ nlohmann::json RigSim::ready_json() const {
                  {"lit_from", protocol::to_string(lit_from_)}};
   j["source_power"] = optics_->config().source_power;
   j["time_scale"] = clock_.time_scale();
+  j["clock_origin"] = clock_.origin_seconds();
   j["seed"] = options_.seed;
   j["pid"] = static_cast<long>(::getpid());
   return j;

@@ -243,10 +243,21 @@ TEST(ApiAuth, ListensOnLoopbackUnlessToldOtherwise) {
   EXPECT_TRUE(by_default.stopped_by_sigterm) << "goniod needed SIGKILL: " << by_default.stderr_text;
   const std::string listen = by_default.ready->value("listen", "");
   EXPECT_EQ(listen.rfind("127.0.0.1:", 0), 0u) << listen;
-  // --listen overrides it (here every interface, the operator's explicit choice).
-  const Start told = start_goniod(rig, rig_file, rig.token_file(), {"--listen", "0.0.0.0:0"});
+  // Anything but loopback is refused without --allow-remote, before anything is opened...
+  const Start refused = start_goniod(rig, rig_file, rig.token_file(), {"--listen", "0.0.0.0:0"});
+  EXPECT_FALSE(refused.ready.has_value()) << refused.stderr_text;
+  EXPECT_EQ(refused.exit_code, 2) << refused.stderr_text;
+  EXPECT_NE(refused.stderr_text.find("not a loopback address"), std::string::npos) << refused.stderr_text;
+  EXPECT_NE(refused.stderr_text.find("--allow-remote"), std::string::npos) << refused.stderr_text;
+  // ... and with it goniod listens where it is told, warning who can then reach the rig.
+  const Start told = start_goniod(rig, rig_file, rig.token_file(), {"--listen", "0.0.0.0:0", "--allow-remote"});
   ASSERT_TRUE(told.ready.has_value()) << told.stderr_text;
   EXPECT_EQ(told.ready->value("listen", "").rfind("0.0.0.0:", 0), 0u) << told.ready->dump();
+  EXPECT_NE(told.stderr_text.find("WARNING: listening on 0.0.0.0:0: every host that can reach"), std::string::npos)
+      << told.stderr_text;
+  // A name that resolves to loopback only is loopback.
+  const Start by_name = start_goniod(rig, rig_file, rig.token_file(), {"--listen", "localhost:0"});
+  EXPECT_TRUE(by_name.ready.has_value()) << by_name.stderr_text;
 }
 
 }  // namespace

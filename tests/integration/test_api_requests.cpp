@@ -227,12 +227,13 @@ TEST(ApiRequests, CommandsWorkWithoutABody) {
   EXPECT_EQ(abort.status, 202) << abort.body;
   rig.wait_for_run_state(run, {"aborted"}, 30);
   RawReply estop = bodiless("/v1/estop");
-  EXPECT_EQ(estop.status, 202) << estop.body;
+  EXPECT_EQ(estop.status, 200) << estop.body;  // done, and every controller confirmed it
   EXPECT_EQ(json::parse(estop.body, nullptr, false).value("accepted", ""), "estop") << estop.body;
+  EXPECT_TRUE(json::parse(estop.body, nullptr, false).value("confirmed", false)) << estop.body;
   EXPECT_TRUE(rig.get("/v1/status").second.value("estopped", false));
   // `{}` is accepted too (what gonioctl sends).
   auto [st, reply] = rig.post("/v1/estop", json::object());
-  EXPECT_EQ(st, 202) << reply.dump();
+  EXPECT_EQ(st, 200) << reply.dump();
 }
 
 }  // namespace

@@ -71,7 +71,7 @@ TEST(EstopTiming, EveryAxisStopsWithinOnePollCycleDuringALongMove) {
 
   const double sent = seconds(Clock::now());
   auto [status, body] = rig.post("/v1/estop", nlohmann::json::object());
-  ASSERT_EQ(status, 202) << body.dump();
+  ASSERT_EQ(status, 200) << body.dump();
   const double sent_rig_lower = (sent - start_upper) * scale;  // the request's rig time is at least this
   rig.wait_for_run_state(run, {"paused"}, 60);
 

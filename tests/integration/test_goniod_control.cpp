@@ -48,7 +48,8 @@ TEST(GoniodControl, PauseResumeAbortAndEmergencyStop) {
 
   // Emergency stop: every axis stops, the run pauses with the reason; resume re-homes.
   auto [st_estop, estop] = rig.post("/v1/estop", nlohmann::json::object());
-  ASSERT_EQ(st_estop, 202) << estop.dump();
+  ASSERT_EQ(st_estop, 200) << estop.dump();
+  EXPECT_TRUE(estop.value("confirmed", false)) << estop.dump();
   auto stopped = rig.wait_for_run_state(run, {"paused"}, 30);
   EXPECT_NE(stopped.at("reason").get<std::string>().find("emergency stop"), std::string::npos) << stopped.dump();
   // The status shows the paused run and why (not "idle"), and that the emergency stop holds.

@@ -21,7 +21,8 @@ endif()
 # The end-to-end harness (additive): child processes (child_process.hpp) and SimulatedRig,
 # gonio-sim + goniod in a temporary folder (rig_harness.hpp). The programs' paths are compiled into
 # rig_harness.cpp; a test that uses SimulatedRig must add_dependencies(<test> goniod gonio-sim).
-target_sources(gonio_test_support PRIVATE child_process.cpp rig_harness.cpp)
+# estop_probe: live streams on raw sockets and an emergency stop timed against gonio-sim's log.
+target_sources(gonio_test_support PRIVATE child_process.cpp rig_harness.cpp estop_probe.cpp)
 set_source_files_properties(rig_harness.cpp PROPERTIES COMPILE_DEFINITIONS
   "GONIO_SIM_BIN=\"$<TARGET_FILE:gonio-sim>\";GONIOD_BIN=\"$<TARGET_FILE:goniod>\";GONIO_SOURCE_DIR=\"${PROJECT_SOURCE_DIR}\"")
-target_link_libraries(gonio_test_support PUBLIC nlohmann_json::nlohmann_json PRIVATE PkgConfig::HTTPLIB)
+target_link_libraries(gonio_test_support PUBLIC nlohmann_json::nlohmann_json gonio_protocol PRIVATE PkgConfig::HTTPLIB)

@@ -13,6 +13,9 @@ class VirtualClock {
       : scale_(time_scale), start_(std::chrono::steady_clock::now()) {}
 
   double time_scale() const { return scale_; }
+  // The steady clock's reading (seconds; CLOCK_MONOTONIC, shared by every process on this
+  // machine) at rig time 0: another process turns its own steady clock into this rig time.
+  double origin_seconds() const { return std::chrono::duration<double>(start_.time_since_epoch()).count(); }
 
   // Rig seconds since the simulator started.
   double now() const {

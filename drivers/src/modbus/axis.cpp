@@ -112,6 +112,7 @@ Status ModbusAxis::command(ControlCode code, const char* what) {
 Status ModbusAxis::configure(const AxisSettings& settings) {
   std::lock_guard lock(mutex_);
   if (!link_) return make_error(ErrorKind::invalid_argument, "ModbusAxis has no link");
+  if (estopped_.load()) return estop_refusal("configure");
   if (auto why = validate(settings, profile_); !why.empty()) {
     return make_error(ErrorKind::invalid_argument,
                       "axis settings for " + where() + ": " + why + "; fix the rig file");
@@ -168,7 +169,7 @@ Status ModbusAxis::start_leg(std::int32_t steps) {
 
 Status ModbusAxis::move_to(double target) {
   std::lock_guard lock(mutex_);
-  if (estopped_) return estop_refusal("move_to");
+  if (estopped_.load()) return estop_refusal("move_to");
   if (!configured_) {
     return make_error(ErrorKind::invalid_argument,
                       "move_to on " + where() + " before configure(): configure the axis first");
@@ -208,13 +209,18 @@ Status ModbusAxis::move_to(double target) {
                                   settings_.backlash_side, soft_min_steps_, soft_max_steps_);
   leg_ = Leg::idle;
   final_target_ = plan.target;
-  if (auto st = start_leg(plan.take_up.value_or(plan.target)); !st) return st;
+  if (auto st = start_leg(plan.take_up.value_or(plan.target)); !st) {
+    // An emergency stop came while this move was under way: the link refused its writes.
+    if (estopped_.load()) return estop_refusal("move_to");
+    return st;
+  }
   leg_ = plan.take_up ? Leg::take_up : Leg::final;
   return ok_status();
 }
 
 Result<AxisState> ModbusAxis::poll() {
   std::lock_guard lock(mutex_);
+  if (estopped_.load()) leg_ = Leg::idle;  // the stop voided the rest of the sequence
   auto block = link_->read_registers(unit_, profile_.poll_block_start(),
                                      profile_.poll_block_count());
   if (!block) {
@@ -240,7 +246,12 @@ Result<AxisState> ModbusAxis::poll() {
     } else if (arrived && leg_ == Leg::take_up) {
       if (auto st = start_leg(final_target_); !st) {
         leg_ = Leg::idle;
-        return st.error();
+        // An emergency stop came between the read and this leg, which the link refused: the
+        // state read is the answer (the stop has stopped the axis or is about to).
+        if (!estopped_.load()) return st.error();
+        d.state.legs_started = legs_started_;
+        last_ = d;
+        return d.state;
       }
       leg_ = Leg::final;
       d.state.moving = true;
@@ -260,9 +271,11 @@ Result<AxisState> ModbusAxis::poll() {
 
 Status ModbusAxis::home() {
   std::lock_guard lock(mutex_);
-  if (estopped_) return estop_refusal("home");
+  if (estopped_.load()) return estop_refusal("home");
   leg_ = Leg::idle;
-  return command(ControlCode::home, "home");
+  auto st = command(ControlCode::home, "home");
+  if (!st && estopped_.load()) return estop_refusal("home");
+  return st;
 }
 
 DeviceError ModbusAxis::estop_refusal(const char* what) const {
@@ -272,25 +285,48 @@ DeviceError ModbusAxis::estop_refusal(const char* what) const {
 }
 
 void ModbusAxis::release_emergency_stop() {
+  // Not on the stop's path, so it may wait for a poll: no leg planned before the stop survives.
   std::lock_guard lock(mutex_);
-  estopped_ = false;
+  leg_ = Leg::idle;
+  if (link_) link_->release_writes(unit_);
+  estopped_.store(false);
 }
 
 Status ModbusAxis::stop() {
   std::lock_guard lock(mutex_);
   leg_ = Leg::idle;
-  return command(ControlCode::stop, "stop");
+  auto st = command(ControlCode::stop, "stop");
+  if (!st && estopped_.load()) return estop_refusal("stop");
+  return st;
 }
 
 Status ModbusAxis::emergency_stop() {
-  // Under the lock: a move or a poll that would start a leg finishes first and is stopped by
-  // this, or comes after it and is refused.
-  std::lock_guard lock(mutex_);
-  estopped_ = true;
-  leg_ = Leg::idle;
-  return command(ControlCode::emergency_stop, "emergency stop");
+  if (!link_) {
+    return make_error(ErrorKind::invalid_argument,
+                      "emergency stop on " + where() +
+                          " NOT sent: the axis has no link; stop it by hand");
+  }
+  // No lock: the hold goes first, so a leg or a move racing this on another thread either went
+  // out before the stop's write (which stops it) or is refused by the link; a poll in progress
+  // sees estopped_ and voids its sequence.
+  estopped_.store(true);
+  link_->hold_writes(unit_);
+  auto st = link_->write_register_urgent(unit_, profile_.control,
+                                         static_cast<std::uint16_t>(ControlCode::emergency_stop));
+  if (!st) {
+    DeviceError e = st.error();
+    e.message = "emergency stop on " + where() + " NOT confirmed by the controller: " +
+                e.message +
+                "; stop this axis by hand (its controller's stop input or power), then check the link";
+    return e;
+  }
+  return ok_status();
 }
 
-Status ModbusAxis::clear_faults() { return command(ControlCode::clear_faults, "clear faults"); }
+Status ModbusAxis::clear_faults() {
+  auto st = command(ControlCode::clear_faults, "clear faults");
+  if (!st && estopped_.load()) return estop_refusal("clear_faults");
+  return st;
+}
 
 }  // namespace gonio::drivers::modbus

@@ -290,3 +290,27 @@ TEST(ModbusLinkStats, QuantilesFromBuckets) {
   EXPECT_EQ(s.latency_quantile_upper_micros(0.5), 100.0);
   EXPECT_EQ(s.latency_quantile_upper_micros(0.95), 2000.0);
 }
+
+TEST(ModbusLinkOptions, UrgentSettingsAreChecked) {
+  LinkOptions o;
+  EXPECT_EQ(o.validate(), "");
+  o.urgent_attempts = 0;
+  EXPECT_NE(o.validate().find("urgent_attempts must be 1..5"), std::string::npos) << o.validate();
+  o.urgent_attempts = 6;
+  EXPECT_NE(o.validate().find("got 6"), std::string::npos) << o.validate();
+  o.urgent_attempts = 2;
+  o.urgent_connect_timeout = std::chrono::milliseconds(0);
+  EXPECT_NE(o.validate().find("urgent_connect_timeout"), std::string::npos) << o.validate();
+  auto link = ModbusLink::tcp({"127.0.0.1", 502}, o);
+  ASSERT_FALSE(link.ok());
+  EXPECT_EQ(link.error().kind, ErrorKind::invalid_argument);
+}
+
+TEST(ModbusStatus, GonioDefaultReportsNoStopInput) {
+  // The profile has no STATUS bit for the controller's hardware stop input: the field stays
+  // empty, whatever the word says, rather than claiming the input is inactive.
+  const std::uint16_t block[] = {0xFFFF, 0, 0, 0, 0};
+  auto d = decode_poll_block(block, RegisterProfile{});
+  ASSERT_TRUE(d.ok());
+  EXPECT_FALSE(d->state.stop_input.has_value());
+}

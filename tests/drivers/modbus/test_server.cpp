@@ -8,6 +8,8 @@
 #include <termios.h>
 #include <unistd.h>
 
+#include <arpa/inet.h>
+
 #include <stdexcept>
 
 namespace gonio::test {
@@ -150,6 +152,55 @@ std::vector<std::pair<int, std::int32_t>> TestModbusServer::move_log() {
   return move_log_;
 }
 
+std::vector<Arrival> TestModbusServer::arrivals() {
+  std::lock_guard lock(mutex_);
+  return arrivals_;
+}
+
+bool TestModbusServer::wait_for(const std::function<bool(const std::vector<Arrival>&)>& done,
+                                std::chrono::milliseconds timeout) {
+  std::unique_lock lock(mutex_);
+  return changed_.wait_for(lock, timeout, [&] { return done(arrivals_); });
+}
+
+void TestModbusServer::pause_listening() {
+  std::unique_lock lock(mutex_);
+  listen_command_ = 1;
+  changed_.wait(lock, [&] { return listen_command_ == 0; });
+}
+
+void TestModbusServer::resume_listening() {
+  std::unique_lock lock(mutex_);
+  listen_command_ = 2;
+  changed_.wait(lock, [&] { return listen_command_ == 0; });
+}
+
+// On the server thread, between requests.
+void TestModbusServer::run_listen_command() {
+  std::lock_guard lock(mutex_);
+  if (listen_command_ == 1) {
+    if (client_fd_ >= 0) ::close(client_fd_);
+    client_fd_ = -1;
+    modbus_set_socket(as_ctx(ctx_), -1);
+    if (listen_fd_ >= 0) ::close(listen_fd_);
+    listen_fd_ = -1;
+  } else if (listen_command_ == 2 && listen_fd_ < 0) {
+    listen_fd_ = ::socket(AF_INET, SOCK_STREAM | SOCK_CLOEXEC, 0);
+    const int one = 1;
+    ::setsockopt(listen_fd_, SOL_SOCKET, SO_REUSEADDR, &one, sizeof one);
+    sockaddr_in addr{};
+    addr.sin_family = AF_INET;
+    addr.sin_port = htons(static_cast<std::uint16_t>(port_));
+    addr.sin_addr.s_addr = htonl(INADDR_LOOPBACK);
+    if (::bind(listen_fd_, reinterpret_cast<sockaddr*>(&addr), sizeof addr) != 0 ||
+        ::listen(listen_fd_, 4) != 0) {
+      throw std::runtime_error("test server: cannot listen again on its port");
+    }
+  }
+  listen_command_ = 0;
+  changed_.notify_all();
+}
+
 void TestModbusServer::tick(Unit& u) {
   if (!(u.r(1) & 1u)) return;
   if (--u.ticks_left > 0) return;
@@ -199,6 +250,18 @@ void TestModbusServer::apply_control(Unit& u, int unit_id, std::uint16_t code) {
   }
 }
 
+void TestModbusServer::reply_normally(Unit& u, int unit_id, const std::uint8_t* query, int length) {
+  modbus_t* ctx = as_ctx(ctx_);
+  const int header = modbus_get_header_length(ctx);
+  const int function = query[header];
+  const int address = (query[header + 1] << 8) | query[header + 2];
+  if (function == 0x03) tick(u);
+  modbus_reply(ctx, query, length, u.map);
+  const bool touches_control = (function == 0x06 && address == 0) ||
+                               (function == 0x10 && address == 0);
+  if (touches_control) apply_control(u, unit_id, u.r(0));
+}
+
 void TestModbusServer::handle(const std::uint8_t* query, int length) {
   modbus_t* ctx = as_ctx(ctx_);
   ++requests_;
@@ -207,12 +270,30 @@ void TestModbusServer::handle(const std::uint8_t* query, int length) {
   const int function = query[header];
   const int address = (query[header + 1] << 8) | query[header + 2];
   const int count = function == 0x03 || function == 0x10 ? (query[header + 3] << 8) | query[header + 4] : 1;
+  const int value = function == 0x06 ? (query[header + 3] << 8) | query[header + 4]
+                    : function == 0x10 ? (query[header + 6] << 8) | query[header + 7]
+                                       : count;
 
   std::unique_lock lock(mutex_);
+  arrivals_.push_back({std::chrono::steady_clock::now(), unit_id, function, address, value});
+  changed_.notify_all();  // the waiters look once this request's fault is picked (same lock)
+  if (late_) {
+    // The reply withheld from the request before this one goes out first.
+    const std::vector<std::uint8_t> late = std::move(*late_);
+    late_.reset();
+    const int late_unit = late[static_cast<std::size_t>(header - 1)];
+    if (auto lu = units_.find(late_unit); lu != units_.end()) {
+      reply_normally(*lu->second, late_unit, late.data(), static_cast<int>(late.size()));
+    }
+  }
   std::optional<ScriptedFault> fault;
-  if (!faults_.empty()) {
-    fault = faults_.front();
-    faults_.pop_front();
+  for (auto f = faults_.begin(); f != faults_.end(); ++f) {
+    if (f->function == 0 || f->function == function) {
+      fault = *f;
+      faults_.erase(f);
+      ++faults_fired_;
+      break;
+    }
   }
   auto it = units_.find(unit_id);
   if (it == units_.end()) return;  // no such unit: silence, as on a bus
@@ -220,6 +301,9 @@ void TestModbusServer::handle(const std::uint8_t* query, int length) {
   if (fault) {
     switch (fault->kind) {
       case ServerFault::timeout: return;
+      case ServerFault::late:
+        late_.emplace(query, query + length);
+        return;
       case ServerFault::drop:
         if (is_tcp_ && client_fd_ >= 0) {
           ::close(client_fd_);
@@ -258,11 +342,7 @@ void TestModbusServer::handle(const std::uint8_t* query, int length) {
       }
     }
   }
-  if (function == 0x03) tick(u);
-  modbus_reply(ctx, query, length, u.map);
-  const bool touches_control = (function == 0x06 && address == 0) ||
-                               (function == 0x10 && address == 0);
-  if (touches_control) apply_control(u, unit_id, u.r(0));
+  reply_normally(u, unit_id, query, length);
 }
 
 void TestModbusServer::run() {
@@ -270,19 +350,29 @@ void TestModbusServer::run() {
   modbus_set_indication_timeout(ctx, 1, 0);
   std::uint8_t query[MODBUS_TCP_MAX_ADU_LENGTH];
   while (!stop_) {
+    if (is_tcp_) run_listen_command();
     pollfd fds[2];
     int n = 0;
+    int listen_at = -1, data_at = -1;
     if (is_tcp_) {
-      fds[n++] = {listen_fd_, POLLIN, 0};
-      if (client_fd_ >= 0) fds[n++] = {client_fd_, POLLIN, 0};
+      if (listen_fd_ >= 0) {
+        listen_at = n;
+        fds[n++] = {listen_fd_, POLLIN, 0};
+      }
+      if (client_fd_ >= 0) {
+        data_at = n;
+        fds[n++] = {client_fd_, POLLIN, 0};
+      }
     } else {
+      data_at = n;
       fds[n++] = {master_fd_, POLLIN, 0};
     }
-    // Bounded wait so that the stop flag is seen; readiness comes from poll itself.
+    // Bounded wait so that the stop flag and listen commands are seen; readiness comes from poll.
     if (::poll(fds, static_cast<nfds_t>(n), 20) <= 0) continue;
-    if (is_tcp_ && (fds[0].revents & POLLIN)) {
+    if (listen_at >= 0 && (fds[listen_at].revents & POLLIN)) {
       const int fd = ::accept(listen_fd_, nullptr, nullptr);
       if (fd >= 0) {
+        std::lock_guard lock(mutex_);
         if (client_fd_ >= 0) ::close(client_fd_);
         client_fd_ = fd;
         modbus_set_socket(ctx, fd);
@@ -290,8 +380,7 @@ void TestModbusServer::run() {
       }
       continue;
     }
-    const pollfd& data = fds[is_tcp_ ? 1 : 0];
-    if (!(data.revents & (POLLIN | POLLHUP | POLLERR))) continue;
+    if (data_at < 0 || !(fds[data_at].revents & (POLLIN | POLLHUP | POLLERR))) continue;
     const int rc = modbus_receive(ctx, query);
     if (rc > 0) {
       handle(query, rc);
@@ -301,6 +390,7 @@ void TestModbusServer::run() {
       client_fd_ = -1;
       modbus_set_socket(ctx, -1);
     } else if (rc == -1) {
+      ++bad_frames_;
       modbus_flush(ctx);  // RTU: a bad frame; resynchronise
     }
   }

@@ -2,6 +2,7 @@
 #pragma once
 
 #include <cstdint>
+#include <optional>
 
 #include "gonio/drivers/result.hpp"
 
@@ -24,6 +25,10 @@ struct AxisState {
   // Legs commanded since the driver was made (a backlash take-up and its final approach count
   // apart): a caller timing its polls sees from a change that a new leg started in this poll.
   std::uint32_t legs_started = 0;
+  // The controller's own hardware stop input (its E-stop / safe-torque-off terminal) is active.
+  // Empty where the controller family does not report that input (gonio-default has no such
+  // STATUS bit); a family that does fills it on every poll.
+  std::optional<bool> stop_input;
 };
 
 struct AxisSettings {
@@ -46,6 +51,14 @@ class Axis {
   virtual Status move_to(double target) = 0;   // starts a move (with backlash take-up)
   virtual Status stop() = 0;                   // decelerates at once
   virtual Result<AxisState> poll() = 0;
+
+  // Emergency stop: immediate, no ramp; safe from any thread while moves and polls run, and never
+  // waits for them. Ok only when the controller confirmed the stop; otherwise the error names the
+  // axis and why, so the operator can stop it by hand. The axis then refuses move_to and home
+  // (and commands nothing else) until release_emergency_stop(), the operator's resume.
+  virtual Status emergency_stop() = 0;
+  virtual void release_emergency_stop() = 0;
+  virtual Status clear_faults() = 0;          // clears latched faults (stall, limit, reboot)
 };
 
 }  // namespace gonio::drivers

@@ -4,6 +4,7 @@
 // target - side * backlash (clamped inside the soft limits), then to the target.
 #pragma once
 
+#include <atomic>
 #include <cstdint>
 #include <memory>
 #include <mutex>
@@ -40,12 +41,16 @@ class ModbusAxis final : public Axis {
   Status stop() override;                  // CONTROL = 3 (decelerate); abandons a take-up
   Result<AxisState> poll() override;       // one read of STATUS..POSITION; drives the legs
 
-  // CONTROL = 5: immediate, no ramp. Safe from another thread while moves and polls run; the
-  // axis then refuses move_to and home until release_emergency_stop() (the operator's resume).
-  Status emergency_stop();
-  void release_emergency_stop();
-  Status clear_faults();    // CONTROL = 4: also clears the rebooted bit
-
+  // CONTROL = 5 (immediate, no ramp) as the link's urgent request, after holding the unit's
+  // writes on the link: it pre-empts this and every other axis's requests on the link and never
+  // waits for this axis's mutex, a poll, a retry, a backoff or a reconnect. Ok only when the
+  // controller's reply confirmed it; otherwise the error names the unit and link and says to stop
+  // the axis by hand. The axis then refuses move_to and home, and the link refuses every other
+  // write to the unit (a backlash leg, a move racing on another thread), until
+  // release_emergency_stop(); reads (poll) stay allowed.
+  Status emergency_stop() override;
+  void release_emergency_stop() override;
+  Status clear_faults() override;  // CONTROL = 4: also clears the rebooted bit
   // Valid after a successful configure().
   const std::optional<ControllerIdentity>& identity() const { return identity_; }
   Result<ControllerIdentity> read_identity();
@@ -56,7 +61,7 @@ class ModbusAxis final : public Axis {
   int unit() const { return unit_; }
   bool move_in_progress() const {
     std::lock_guard lock(mutex_);
-    return leg_ != Leg::idle;
+    return !estopped_.load() && leg_ != Leg::idle;
   }
 
   // Pure backlash planning in steps. `from` is where the axis is now; soft limits are given in
@@ -74,19 +79,21 @@ class ModbusAxis final : public Axis {
   DeviceError estop_refusal(const char* what) const;
   std::string where() const;  // "unit 2 (tcp 127.0.0.1:15020)"
 
-  std::shared_ptr<ModbusLink> link_;
-  int unit_;
-  RegisterProfile profile_;
+  const std::shared_ptr<ModbusLink> link_;
+  const int unit_;
+  const RegisterProfile profile_;
+  // Set by emergency_stop (any thread, no lock), cleared by release_emergency_stop.
+  std::atomic<bool> estopped_{false};
+  // Guards what follows: the run engine configures, moves and polls on its own thread, holding
+  // this across its link I/O; emergency_stop never takes it (every leg is void once estopped_ is
+  // set: poll and move_to read it, and the link's write hold refuses a leg already under way).
+  mutable std::mutex mutex_;
   AxisSettings settings_;
   bool configured_ = false;
   std::optional<ControllerIdentity> identity_;
   DecodedStatus last_;
   Leg leg_ = Leg::idle;
   std::uint32_t legs_started_ = 0;
-  bool estopped_ = false;
-  // Guards the legs and the latch: emergency_stop comes from the API's thread while the run
-  // engine moves and polls on its own.
-  mutable std::mutex mutex_;
   std::int32_t final_target_ = 0;
   std::int32_t soft_min_steps_ = 0, soft_max_steps_ = 0, backlash_steps_ = 0;
 };

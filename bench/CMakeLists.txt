@@ -25,3 +25,8 @@ if(TARGET bench_error_vs_time AND TARGET gonio_test_support)
   target_link_libraries(bench_error_vs_time PRIVATE gonio_planner gonio_store gonio_files gonio_protocol gonio_test_support)
   add_dependencies(bench_error_vs_time goniod gonio-sim)
 endif()
+# bench_estop (issue 12): the emergency stop's latency at the driver level, against the in-test
+# Modbus server of tests/drivers/modbus, which logs when each request arrived.
+if(TARGET bench_estop AND TARGET gonio_modbus_test_server)
+  target_link_libraries(bench_estop PRIVATE gonio_modbus_test_server)
+endif()

@@ -363,6 +363,27 @@ TEST_P(ModbusEstop, NoWriteReachesTheUnitAfterTheStop) {
   EXPECT_EQ(rig.server->reg32(1, 4), 2000);
 }
 
+// A take-up leg is pending when the stop comes and nothing polls until the stop is released: the
+// final leg is never commanded (the sequence died with the stop), the axis reports itself at rest.
+TEST_P(ModbusEstop, APendingTakeUpLegIsVoidedNotResumed) {
+  Rig rig(GetParam(), options(250ms, 1ms));
+  ModbusAxis axis(rig.link, 1);
+  ASSERT_TRUE(axis.configure(settings()).ok());
+  ASSERT_TRUE(axis.move_to(5.0 * kDeg).ok());
+  for (int i = 0; i < 20 && axis.poll()->moving; ++i) {
+  }
+  ASSERT_TRUE(axis.move_to(1.0 * kDeg).ok());  // the take-up leg goes to 0.98 deg
+  const auto moves = rig.server->move_log().size();
+  ASSERT_TRUE(axis.emergency_stop().ok());
+  axis.release_emergency_stop();
+  for (int i = 0; i < 5; ++i) {
+    auto state = axis.poll();
+    ASSERT_TRUE(state.ok()) << state.error().describe();
+    EXPECT_FALSE(state->moving);
+  }
+  EXPECT_EQ(rig.server->move_log().size(), moves) << "the final leg was commanded after the stop";
+}
+
 // The hold is per unit: another axis on the same link keeps moving.
 TEST(ModbusEstopTcp, TheHoldIsPerUnit) {
   Rig rig(false, options(250ms, 1ms), {1, 2});

@@ -51,6 +51,7 @@ class ModbusAxis final : public Axis {
   Status emergency_stop() override;
   void release_emergency_stop() override;
   Status clear_faults() override;  // CONTROL = 4: also clears the rebooted bit
+
   // Valid after a successful configure().
   const std::optional<ControllerIdentity>& identity() const { return identity_; }
   Result<ControllerIdentity> read_identity();

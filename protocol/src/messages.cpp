@@ -1,8 +1,29 @@
 #include "gonio/protocol/messages.hpp"
 
+#include <algorithm>
 #include <stdexcept>
 
 namespace gonio::protocol {
+
+namespace {
+consteval bool listed(ErrorCode c) { return std::ranges::find(kErrorCodes, c) != kErrorCodes.end(); }
+
+// Never called: its switch has no default, so -Wswitch names a code added to the enum, and the
+// case a new code needs asserts that kErrorCodes lists it.
+[[maybe_unused]] constexpr void every_code_is_listed(ErrorCode code) {
+  switch (code) {
+    case ErrorCode::bad_request: static_assert(listed(ErrorCode::bad_request)); break;
+    case ErrorCode::unauthorized: static_assert(listed(ErrorCode::unauthorized)); break;
+    case ErrorCode::not_found: static_assert(listed(ErrorCode::not_found)); break;
+    case ErrorCode::method_not_allowed: static_assert(listed(ErrorCode::method_not_allowed)); break;
+    case ErrorCode::conflict: static_assert(listed(ErrorCode::conflict)); break;
+    case ErrorCode::too_large: static_assert(listed(ErrorCode::too_large)); break;
+    case ErrorCode::unsupported_media_type: static_assert(listed(ErrorCode::unsupported_media_type)); break;
+    case ErrorCode::plan_refused: static_assert(listed(ErrorCode::plan_refused)); break;
+    case ErrorCode::internal: static_assert(listed(ErrorCode::internal)); break;
+  }
+}
+}  // namespace
 
 const char* to_string(ErrorCode code) {
   switch (code) {
@@ -48,9 +69,7 @@ std::optional<ErrorMessage> error_from_json(const nlohmann::json& j) {
     return e.contains(key) && e[key].is_string() ? e[key].get<std::string>() : std::string(otherwise);
   };
   const std::string code = text("code", "internal");
-  for (ErrorCode c : {ErrorCode::bad_request, ErrorCode::unauthorized, ErrorCode::not_found,
-                      ErrorCode::method_not_allowed, ErrorCode::conflict, ErrorCode::too_large,
-                      ErrorCode::unsupported_media_type, ErrorCode::plan_refused, ErrorCode::internal})
+  for (ErrorCode c : kErrorCodes)
     if (code == to_string(c)) out.code = c;
   out.message = text("message", "");
   return out;

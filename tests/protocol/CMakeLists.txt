@@ -1,5 +1,6 @@
 # The rig file: parsing, validation messages with their places, and the round trip.
 gonio_test(protocol_test_rig SOURCES test_rig.cpp LIBS gonio_protocol)
 target_compile_definitions(protocol_test_rig PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
-# The message codec (error bodies from any server).
+# The message codec (error bodies from any server) and the error codes against docs/api.md.
 gonio_test(protocol_test_messages SOURCES test_messages.cpp LIBS gonio_protocol)
+target_compile_definitions(protocol_test_messages PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -3,6 +3,7 @@
 // HTTP, gonioctl and the tests read them.
 #pragma once
 
+#include <array>
 #include <cstdint>
 #include <optional>
 #include <string>
@@ -24,6 +25,12 @@ enum class ErrorCode {
   plan_refused,     // 422: the plan does not fit the rig (nothing moved)
   internal,         // 500
 };
+// Every code, in declaration order. A code added to the enum and not here fails the build: a
+// switch in messages.cpp with no default (-Wswitch) holds a static_assert per code that it is listed.
+inline constexpr std::array kErrorCodes{
+    ErrorCode::bad_request, ErrorCode::unauthorized, ErrorCode::not_found,
+    ErrorCode::method_not_allowed, ErrorCode::conflict, ErrorCode::too_large,
+    ErrorCode::unsupported_media_type, ErrorCode::plan_refused, ErrorCode::internal};
 const char* to_string(ErrorCode code);
 int http_status(ErrorCode code);
 

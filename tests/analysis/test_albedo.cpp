@@ -1,5 +1,6 @@
 // Directional albedo: the reference values of physics.md, energy conservation, the smooth limit,
-// agreement with an independent Monte Carlo estimate, and refusals.
+// agreement with an independent Monte Carlo estimate and with an independent quadrature of the
+// Phong model written here, and refusals.
 #include <gtest/gtest.h>
 
 #include <cmath>
@@ -8,10 +9,13 @@
 #include <random>
 #include <stdexcept>
 #include <string>
+#include <vector>
 
 #include "gonio/analysis/albedo.hpp"
 #include "gonio/analysis/microfacet.hpp"
 #include "gonio/analysis/sampling.hpp"
+#include "gonio/analysis/vec3.hpp"
+#include "quadrature.hpp"
 
 namespace ga = gonio::analysis;
 using ga::Distribution;
@@ -94,16 +98,88 @@ TEST(Albedo, EnergyConservation) {
         }
 }
 
+// Phong as physics.md's tables define it, written here from the formulas and not from
+// microfacet.hpp: D = (alpha_p + 2)/(2 pi) cos^alpha_p theta_m, Beckmann's exact G1 with
+// a = sqrt(0.5 alpha_p + 1)/tan theta_v (times chi+((v.m)/(v.n))), Fresnel (22), f_r (20), f_t (21).
+struct IndependentPhong {
+  double alpha_p;
+  double D(const Vec3d& m) const {
+    return m.z <= 0 ? 0.0 : (alpha_p + 2.0) / (2.0 * std::numbers::pi) * std::pow(m.z, alpha_p);
+  }
+  double G1(const Vec3d& v, const Vec3d& m) const {
+    if (ga::dot(v, m) / v.z <= 0) return 0.0;
+    const double sin_v = std::hypot(v.x, v.y);
+    if (sin_v == 0) return 1.0;
+    const double a = std::sqrt(0.5 * alpha_p + 1.0) * std::abs(v.z) / sin_v;
+    return 2.0 / (1.0 + std::erf(a) + std::exp(-a * a) / (a * std::sqrt(std::numbers::pi)));
+  }
+  static double fresnel(double c, double eta_i, double eta_t) {
+    const double g2 = eta_t * eta_t / (eta_i * eta_i) - 1.0 + c * c;
+    if (g2 < 0) return 1.0;
+    const double g = std::sqrt(g2), u = (c * (g + c) - 1.0) / (c * (g - c) + 1.0);
+    return 0.5 * (g - c) * (g - c) / ((g + c) * (g + c)) * (1.0 + u * u);
+  }
+  // f_s(wi, wo) |wo.n|, light from above (wi.z > 0).
+  double weighted(const Vec3d& wi, const Vec3d& wo, double eta_i, double eta_t) const {
+    if (wo.z > 0) {
+      const Vec3d h = ga::normalize(wi + wo);
+      return fresnel(ga::dot(wi, h), eta_i, eta_t) * G1(wi, h) * G1(wo, h) * D(h) / (4.0 * wi.z);
+    }
+    Vec3d h = -ga::normalize(eta_i * wi + eta_t * wo);
+    if (h.z < 0) h = -h;
+    const double ih = ga::dot(wi, h), oh = ga::dot(wo, h), den = eta_i * ih + eta_t * oh;
+    if (den == 0) return 0.0;
+    return std::abs(ih) * std::abs(oh) / wi.z * eta_t * eta_t * (1.0 - fresnel(std::abs(ih), eta_i, eta_t)) *
+           G1(wi, h) * G1(wo, h) * D(h) / (den * den);
+  }
+};
+
+// R and T of IndependentPhong from air into glass: Gauss-Legendre over the sphere of wo (theta from
+// +z, phi in [0, pi] doubled by the mirror symmetry), theta split at the horizon and where the
+// refraction half-vector lies in the surface plane (wi.z = -eta wo.z: D steps there when
+// alpha_p = 0). 64 panels of 8 points on each piece agree with 32 panels to 1e-6.
+ga::Albedo independent_phong_albedo(double alpha_p, double theta_deg) {
+  const IndependentPhong model{alpha_p};
+  const Vec3d wi = wi_of(theta_deg, false);
+  std::vector<double> x, w;
+  gonio::test::gauss_legendre(8, x, w);
+  constexpr int kPanels = 64;
+  const double edges[] = {0.0, std::numbers::pi / 2, std::acos(-wi.z / kGlass), std::numbers::pi};
+  const double dphi = std::numbers::pi / kPanels;
+  double R = 0, T = 0;
+  for (int piece = 0; piece < 3; ++piece) {
+    const double dtheta = (edges[piece + 1] - edges[piece]) / kPanels;
+    for (int a = 0; a < kPanels; ++a)
+      for (std::size_t k = 0; k < x.size(); ++k) {
+        const double theta = edges[piece] + dtheta * (a + 0.5 + 0.5 * x[k]);
+        double ring = 0;
+        for (int b = 0; b < kPanels; ++b)
+          for (std::size_t l = 0; l < x.size(); ++l) {
+            const double phi = dphi * (b + 0.5 + 0.5 * x[l]);
+            const Vec3d wo{std::sin(theta) * std::cos(phi), std::sin(theta) * std::sin(phi), std::cos(theta)};
+            ring += w[l] * model.weighted(wi, wo, 1.0, kGlass);
+          }
+        (piece == 0 ? R : T) += 2.0 * 0.25 * dtheta * dphi * w[k] * std::sin(theta) * ring;
+      }
+  }
+  return {R, T, 0.0, 0};
+}
+
 // Documents a property of the Phong model as physics.md defines it (not of the integrator): at
-// low exponents or grazing incidence its G1 over-counts and R + T exceeds 1. A 4000^2 midpoint
-// rule over wo with bsdf() gives the same numbers (1.070263 and 1.003324).
+// low exponents or grazing incidence its G1 over-counts and R + T exceeds 1 (1.070257 and
+// 1.003324 by the independent quadrature above).
 TEST(Albedo, PhongBorrowedG1CanExceedOne) {
-  const ga::Microfacet<double> flat{Distribution::phong, 0.0};
-  const ga::Albedo a = albedo_of(flat, 45.0, false, 1e-6);
-  EXPECT_NEAR(a.R + a.T, 1.070263, 2e-5);
-  const ga::Microfacet<double> p{Distribution::phong, ga::phong_from_beckmann(0.3)};
-  const ga::Albedo g = albedo_of(p, 89.0, false, 1e-6);
-  EXPECT_NEAR(g.R + g.T, 1.003324, 2e-5);
+  struct Case {
+    double alpha_p, theta;
+  };
+  for (const Case& c : {Case{0.0, 45.0}, Case{ga::phong_from_beckmann(0.3), 89.0}}) {
+    SCOPED_TRACE(::testing::Message() << "alpha_p " << c.alpha_p << ", theta_i " << c.theta);
+    const ga::Albedo reference = independent_phong_albedo(c.alpha_p, c.theta);
+    EXPECT_GT(reference.R + reference.T, 1.003) << "the premise: the borrowed G1 over-counts here";
+    const ga::Albedo a = albedo_of(ga::Microfacet<double>{Distribution::phong, c.alpha_p}, c.theta, false, 1e-6);
+    EXPECT_NEAR(a.R, reference.R, 1e-5);
+    EXPECT_NEAR(a.T, reference.T, 1e-5);
+  }
 }
 
 // An independent estimate: the visible-normal sampler's mean weight is R + T; the mean weight of

@@ -6,6 +6,8 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
+#include <regex>
+#include <set>
 #include <string>
 #include <vector>
 
@@ -21,11 +23,11 @@ std::vector<std::uint8_t> read_bytes(const fs::path& path) {
   return {std::istreambuf_iterator<char>(in), std::istreambuf_iterator<char>()};
 }
 
-// Replays every file of folder/<target>; returns how many it replayed.
-int replay(const fs::path& folder, const gonio::fuzz::Target& target) {
+// Replays every file of folder/<target>; returns the "<target>/<file>" names it replayed.
+std::set<std::string> replay(const fs::path& folder, const gonio::fuzz::Target& target) {
   const fs::path dir = folder / std::string(target.name);
-  if (!fs::is_directory(dir)) return 0;
-  int count = 0;
+  if (!fs::is_directory(dir)) return {};
+  std::set<std::string> replayed;
   for (const fs::directory_entry& entry : fs::directory_iterator(dir)) {
     if (!entry.is_regular_file()) continue;
     const std::string name = entry.path().filename().string();
@@ -35,23 +37,45 @@ int replay(const fs::path& folder, const gonio::fuzz::Target& target) {
         name.find(".refused") != std::string::npos ? Outcome::refused : Outcome::accepted;
     EXPECT_EQ(target.run(bytes), expected) << (expected == Outcome::refused ? "expected a refusal"
                                                                             : "expected acceptance");
-    ++count;
+    replayed.insert(std::string(target.name) + "/" + name);
   }
-  return count;
+  return replayed;
+}
+
+// The inputs README.md's table lists: its rows' first cells, `<target>/<file>`.
+std::set<std::string> listed_in_readme(const fs::path& readme) {
+  std::ifstream in(readme);
+  std::set<std::string> listed;
+  const std::regex row(R"(^\| `([^`/]+/[^`]+)` \|)");
+  std::smatch m;
+  for (std::string line; std::getline(in, line);)
+    if (std::regex_search(line, m, row)) listed.insert(m[1]);
+  return listed;
 }
 
 TEST(FuzzSeeds, EveryTargetHasSeedsAndTheyGetTheirVerdict) {
   for (const gonio::fuzz::Target& target : gonio::fuzz::targets()) {
     SCOPED_TRACE(std::string(target.name));
-    EXPECT_GE(replay(GONIO_FUZZ_CORPUS, target), 2) << "every target needs seeds in fuzz/corpus";
+    EXPECT_GE(replay(GONIO_FUZZ_CORPUS, target).size(), 2u) << "every target needs seeds in fuzz/corpus";
   }
 }
 
+// Every input the README lists is replayed (a renamed folder or file would otherwise replay
+// nothing and pass), and every file replayed is listed there with its bug.
 TEST(FuzzRegressions, EverySavedCrashInputReplaysCleanly) {
-  int total = 0;
+  const fs::path folder = GONIO_FUZZ_REGRESSIONS;
+  const std::set<std::string> listed = listed_in_readme(folder / "README.md");
+  ASSERT_GE(listed.size(), 3u) << "README.md's table lists no inputs (is its format `<target>/<file>`?)";
+  std::set<std::string> replayed;
   for (const gonio::fuzz::Target& target : gonio::fuzz::targets())
-    total += replay(GONIO_FUZZ_REGRESSIONS, target);
-  RecordProperty("replayed", total);
+    replayed.merge(replay(folder, target));
+  for (const std::string& name : listed)
+    EXPECT_TRUE(replayed.contains(name)) << name << " is listed in README.md but was not replayed "
+                                         << "(no such file, or its folder is not a fuzz target's name)";
+  for (const std::string& name : replayed)
+    EXPECT_TRUE(listed.contains(name)) << name << " was replayed but README.md does not list it: add "
+                                       << "a row with the bug it found and where it was fixed";
+  RecordProperty("replayed", static_cast<int>(replayed.size()));
 }
 
 TEST(FuzzEntryPoints, EmptyAndGarbageInputsAreRefused) {

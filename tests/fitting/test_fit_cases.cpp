@@ -1,8 +1,8 @@
 // The fitting stage on stiff and extreme data (issue 6): each case sweeps gonio-sim's simulated
 // sample through goniod (short plans written here), then fits the stored run with
 // daemon::fit_stored_run on the database, as POST /v1/runs/{id}/fits does. Each case converges to
-// a sensible answer (alpha within a stated tolerance of the truth, a finite sigma) or refuses with
-// a reason; never NaN, never a silent wrong answer. Every case prints one "FITCASE" row (truth,
+// alpha within a stated tolerance of the truth, with a finite sigma that covers the error; never
+// NaN, never a silent wrong answer, and no case passes by being refused. Every case prints one "FITCASE" row (truth,
 // alpha +- sigma, relative error, best model, wall time):
 //   ctest --test-dir build -R FittingCases --verbose | grep FITCASE
 #include <gtest/gtest.h>
@@ -100,16 +100,14 @@ void row(const char* name, const std::string& model, double truth, const analysi
 
 double since(Clock::time_point t0) { return std::chrono::duration<double>(Clock::now() - t0).count(); }
 
-// A converged fit within `tolerance` (relative) of the truth, with a finite positive sigma, or a
-// refusal with a reason: never a wrong number reported as ok.
-void expect_sensible(const analysis::ModelFit& f, double truth, double tolerance) {
-  if (!f.ok) {
-    EXPECT_FALSE(f.refusal.empty());
-    return;
-  }
+// A converged fit (a refusal fails, naming its reason) within `tolerance` (relative) of the
+// truth, with a finite positive sigma that covers the error (4 sigma).
+void expect_converged(const analysis::ModelFit& f, double truth, double tolerance) {
+  ASSERT_TRUE(f.ok) << "refused: " << f.refusal;
   EXPECT_NEAR(f.alpha, truth, tolerance * truth) << f.termination;
   EXPECT_TRUE(std::isfinite(f.alpha_sigma));
   EXPECT_GT(f.alpha_sigma, 0.0);
+  EXPECT_LT(std::abs(f.alpha - truth), 4.0 * f.alpha_sigma) << "sigma " << f.alpha_sigma << " does not cover the error";
 }
 
 // The stored run fitted with GGX alone (`request` adds settings), checked finite and printed as
@@ -148,12 +146,13 @@ TEST(FittingCases, AntiGlareBeckmannApertureAveragedRecoversAlphaPointFitIsBiase
   EXPECT_NEAR(fa->alpha, 0.023, 0.03 * 0.023);
   EXPECT_GT(fa->alpha_sigma, 0.0);
   const double averaged_error = std::abs(fa->alpha / 0.023 - 1.0);
-  if (fp->ok) {
-    const double point_bias = fp->alpha / 0.023 - 1.0;
-    std::printf("FITCASE | anti-glare point bias %+.1f %% against averaged error %.2f %%\n", 100 * point_bias,
-                100 * averaged_error);
-    EXPECT_GT(std::abs(point_bias), averaged_error);
-  }
+  // The point model converges, biased (+25 %) far beyond the averaged fit's error.
+  ASSERT_TRUE(fp->ok) << fp->refusal;
+  const double point_bias = fp->alpha / 0.023 - 1.0;
+  std::printf("FITCASE | anti-glare point bias %+.1f %% against averaged error %.2f %%\n", 100 * point_bias,
+              100 * averaged_error);
+  EXPECT_GT(point_bias, 0.1);
+  EXPECT_GT(std::abs(point_bias), 10.0 * averaged_error);
 }
 
 void ggx_family_case(const char* name, double truth, double tolerance) {
@@ -208,15 +207,16 @@ void ggx_family_case(const char* name, double truth, double tolerance) {
 TEST(FittingCases, GroundGlassGgxWithinOnePercentAndGgxWins) { ggx_family_case("ground glass", 0.394, 0.01); }
 TEST(FittingCases, AcidEtchedGgxWithinTwoPercentAndGgxWins) { ggx_family_case("acid-etched", 0.553, 0.02); }
 
-TEST(FittingCases, NearlySmoothSurfaceConvergesOrRefuses) {
+TEST(FittingCases, NearlySmoothSurfaceConvergesWithinOnePercent) {
   const auto t0 = Clock::now();
   SimulatedRig rig(sample("ggx", 1e-3));
   PlanSpec plan;
   plan.from = -20, plan.to = 20, plan.step = 2, plan.refine_half_width = 1.5, plan.refine_step = 0.1;
   const auto fit = fit_ggx(rig, sweep(rig, plan), json::object(), "nearly smooth", 1e-3, t0);
   const auto& f = fit.report.fits.at(0);
-  // A lobe twenty times narrower than the detector cone: the data barely constrain alpha.
-  expect_sensible(f, 1e-3, 0.5);
+  // A lobe twenty times narrower than the detector cone: the aperture-averaged fit still finds
+  // it (-0.06 %, sigma 0.04 %).
+  expect_converged(f, 1e-3, 0.01);
 }
 
 TEST(FittingCases, VeryRoughSurfaceConverges) {
@@ -226,8 +226,7 @@ TEST(FittingCases, VeryRoughSurfaceConverges) {
   plan.refine_half_width = 0;
   const auto fit = fit_ggx(rig, sweep(rig, plan), json::object(), "very rough", 1.0, t0);
   const auto& f = fit.report.fits.at(0);
-  ASSERT_TRUE(f.ok) << f.refusal;
-  expect_sensible(f, 1.0, 0.03);
+  expect_converged(f, 1.0, 0.03);
 }
 
 TEST(FittingCases, LitFromGlassNearTheCriticalAngle) {
@@ -241,8 +240,7 @@ TEST(FittingCases, LitFromGlassNearTheCriticalAngle) {
   plan.incidence = 40, plan.lit_from = "glass", plan.refine_half_width = 10, plan.refine_step = 1;
   const auto fit = fit_ggx(rig, sweep(rig, plan), {{"incidence", 40.0}}, "glass side, 40 deg", 0.394, t0);
   const auto& f = fit.report.fits.at(0);
-  ASSERT_TRUE(f.ok) << f.refusal;
-  expect_sensible(f, 0.394, 0.03);
+  expect_converged(f, 0.394, 0.03);
 }
 
 TEST(FittingCases, SaturatedPointsAreLeftOut) {
@@ -305,12 +303,11 @@ TEST(FittingCases, WildOutliersAreDownWeighted) {
   // Even discounted by the Cauchy loss (which grows as log r^2) two residuals of ~1000 sigma
   // leave the robust chi2 well above 1: the comparison warns of a wrong model or outliers.
   EXPECT_NE(robust.report.comparison.find("outliers"), std::string::npos) << robust.report.comparison;
-  // Without the robust loss the outliers pull the fit off, but not silently: the misfit inflates
-  // its sigma (Birge ratio) to cover the error.
-  if (p.ok) {
-    EXPECT_GT(std::abs(p.alpha - 0.394), std::abs(f.alpha - 0.394));
-    EXPECT_LT(std::abs(p.alpha - 0.394), 3.0 * p.alpha_sigma);
-  }
+  // Without the robust loss the outliers pull the fit off (+4 %), but not silently: the misfit
+  // inflates its sigma (Birge ratio) to cover the error.
+  ASSERT_TRUE(p.ok) << p.refusal;
+  EXPECT_GT(std::abs(p.alpha - 0.394), 3.0 * std::abs(f.alpha - 0.394));
+  EXPECT_LT(std::abs(p.alpha - 0.394), 3.0 * p.alpha_sigma);
 }
 
 void few_points_case(const char* name, double step, double tolerance) {
@@ -322,12 +319,14 @@ void few_points_case(const char* name, double step, double tolerance) {
   const auto& f = fit.report.fits.at(0);
   std::printf("FITCASE | %s: %zu samples stored, %zu usable; input %s\n", name, fit.report.samples_total,
               fit.report.samples_selected, json::parse(fit.record.result_json).at("input").dump().c_str());
-  expect_sensible(f, 0.394, tolerance);
+  expect_converged(f, 0.394, tolerance);
 }
 
-// theta_o 0, 30, 60 deg after symmetry, and 0, 20, 40, 60, 80.
-TEST(FittingCases, ThreePointSweepConvergesOrRefuses) { few_points_case("3-point sweep", 30, 0.05); }
-TEST(FittingCases, FivePointSweepConvergesOrRefuses) { few_points_case("5-point sweep", 20, 0.05); }
+// theta_o 0, 30, 60 deg after symmetry, and 0, 20, 40, 60, 80; three points usable in each (the
+// rest past the transmission cutoff), the fewest the fit accepts for one parameter: -0.09 % and
+// -0.02 %, sigma 0.1 %.
+TEST(FittingCases, ThreePointSweepConvergesWithinOnePercent) { few_points_case("3-point sweep", 30, 0.01); }
+TEST(FittingCases, FivePointSweepConvergesWithinOnePercent) { few_points_case("5-point sweep", 20, 0.01); }
 
 }  // namespace
 }  // namespace gonio::test

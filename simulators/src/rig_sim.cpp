@@ -3,6 +3,7 @@
 
 #include <unistd.h>
 
+#include <chrono>
 #include <filesystem>
 #include <map>
 #include <numbers>
@@ -223,6 +224,9 @@ nlohmann::json RigSim::ready_json() const {
                  {"lit_from", protocol::to_string(lit_from_)}};
   j["source_power"] = optics_->config().source_power;
   j["time_scale"] = clock_.time_scale();
+  // So that a test can read the rig clock while it runs (VirtualClock::start).
+  j["clock_start_ns"] =
+      std::chrono::duration_cast<std::chrono::nanoseconds>(clock_.start().time_since_epoch()).count();
   j["seed"] = options_.seed;
   j["pid"] = static_cast<long>(::getpid());
   return j;

@@ -12,8 +12,10 @@ namespace gonio::test {
 namespace {
 
 std::string run_path(std::int64_t run, const std::string& verb) {
-  return "/v1/runs/" + std::to_string(run) + "/" + verb;
+  return "/v1/runs/" + std::to_string(run) + (verb.empty() ? "" : "/" + verb);
 }
+
+constexpr double kPausedSpan = 20.0;  // rig seconds
 
 // Polls samples until at least `n` are stored.
 void wait_for_samples(SimulatedRig& rig, std::int64_t run, std::size_t n) {
@@ -35,10 +37,17 @@ TEST(GoniodControl, PauseResumeAbortAndEmergencyStop) {
   auto paused = rig.wait_for_run_state(run, {"paused"}, 30);
   const auto held = samples(rig, run).size();
   EXPECT_GE(held, 5u);
-  // Paused means paused: nothing is stored while it stays so (checked against the next GETs).
-  auto [st_s, status_body] = rig.get("/v1/status");
-  EXPECT_EQ(st_s, 200);
-  EXPECT_EQ(samples(rig, run).size(), held);
+  // Paused means paused: over kPausedSpan of gonio-sim's rig time (a paper point takes about 1 rig s)
+  // no sample is stored and no axis is commanded (its command log, in the same clock).
+  const double paused_at = rig.sim_rig_time();
+  rig.wait_for_sim_rig_time(paused_at + kPausedSpan, 60);
+  const double span_end = rig.sim_rig_time();
+  EXPECT_EQ(samples(rig, run).size(), held) << "a sample was stored while paused";
+  int commanded = 0;
+  for (const auto& row : read_command_log(rig.command_log()))
+    commanded += row.rig_time > paused_at && (row.kind == "move" || row.kind == "home");
+  EXPECT_EQ(commanded, 0) << "axes commanded between rig time " << paused_at << " and " << span_end;
+  EXPECT_EQ(rig.get(run_path(run, "")).second.value("state", ""), "paused");
   auto [st_again, again] = rig.post(run_path(run, "pause"), nlohmann::json::object());
   EXPECT_EQ(st_again, 409) << again.dump();
 

@@ -7,7 +7,9 @@
 
 #include <unistd.h>
 
+#include <chrono>
 #include <cmath>
+#include <cstdint>
 #include <filesystem>
 #include <string>
 
@@ -89,6 +91,25 @@ TEST(RigSim, DetectorReadsTheGroundTruthOfThePresentPose) {
   EXPECT_NEAR(sim.true_current() / truth, 2.5108 / 17.233 * std::cos(10 * gonio::analysis::kPi / 180), 5e-3);
   sim.stop();
   EXPECT_TRUE(sim.final_json()["stopped"].get<bool>());
+}
+
+// Another process reads the rig clock from the ready line (tests/support's sim_rig_time): its
+// reading lies between two of the simulator's own taken before and after it.
+TEST(RigSim, ReadyLineGivesTheRigClock) {
+  gs::RigSimOptions options;
+  options.time_scale = 1000;
+  gs::RigSim sim(rig_with_free_ports(), options);
+  const auto ready = sim.ready_json();
+  ASSERT_TRUE(ready.contains("clock_start_ns")) << ready.dump();
+  const auto start_ns = ready["clock_start_ns"].get<std::int64_t>();
+  const double before = sim.rig_time();
+  const auto now_ns = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                          std::chrono::steady_clock::now().time_since_epoch()).count();
+  const double after = sim.rig_time();
+  const double read = static_cast<double>(now_ns - start_ns) * 1e-9 * ready["time_scale"].get<double>();
+  EXPECT_LE(before, read);
+  EXPECT_LE(read, after);
+  sim.stop();
 }
 
 TEST(RigSim, OptionsOverrideTheSimulatedSample) {

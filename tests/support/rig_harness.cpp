@@ -181,6 +181,24 @@ void SimulatedRig::start_sim(const std::vector<std::string>& args) {
   sim_ready_ = nlohmann::json::parse(*line);
 }
 
+double SimulatedRig::sim_rig_time() const {
+  const auto now = std::chrono::duration_cast<std::chrono::nanoseconds>(
+                       std::chrono::steady_clock::now().time_since_epoch()).count();
+  const auto start = sim_ready_.at("clock_start_ns").get<std::int64_t>();
+  return static_cast<double>(now - start) * 1e-9 * sim_ready_.at("time_scale").get<double>();
+}
+
+void SimulatedRig::wait_for_sim_rig_time(double rig_time, double timeout_s) const {
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::duration<double>(timeout_s);
+  while (sim_rig_time() < rig_time) {
+    if (std::chrono::steady_clock::now() > deadline)
+      throw std::runtime_error("gonio-sim's clock did not reach rig time " + std::to_string(rig_time) +
+                               " in " + std::to_string(timeout_s) + " s (it reads " +
+                               std::to_string(sim_rig_time()) + ")");
+    std::this_thread::sleep_for(std::chrono::milliseconds(5));  // polling the clock, as the run states
+  }
+}
+
 void SimulatedRig::kill_sim() {
   if (sim_) sim_->kill();
 }

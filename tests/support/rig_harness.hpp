@@ -60,6 +60,12 @@ class SimulatedRig {
   std::string goniod_log() const { return dir_ + "/goniod.log"; }  // stderr of every goniod start
   std::string sim_log() const { return dir_ + "/gonio-sim.log"; }
   const nlohmann::json& sim_ready() const { return sim_ready_; }
+  // gonio-sim's rig clock now: rig seconds since it started, the clock of its command log's
+  // rig_time (its ready line's clock_start_ns and time_scale; one monotonic clock per machine).
+  double sim_rig_time() const;
+  // Polls sim_rig_time() until it reaches `rig_time`; throws std::runtime_error after timeout_s
+  // wall seconds.
+  void wait_for_sim_rig_time(double rig_time, double timeout_s) const;
   const RigOptions& options() const { return options_; }
 
   void kill_goniod();      // SIGKILL, reap

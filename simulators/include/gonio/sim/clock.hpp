@@ -13,6 +13,9 @@ class VirtualClock {
       : scale_(time_scale), start_(std::chrono::steady_clock::now()) {}
 
   double time_scale() const { return scale_; }
+  // Rig time 0 on steady_clock (CLOCK_MONOTONIC, one clock for every process on the machine):
+  // another process reads this clock as (its steady_clock now - start) * time_scale.
+  std::chrono::steady_clock::time_point start() const { return start_; }
 
   // Rig seconds since the simulator started.
   double now() const {

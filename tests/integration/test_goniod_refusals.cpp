@@ -37,7 +37,7 @@ TEST(GoniodRefusals, BadRigFilesExitTwoWithFileAndLineBeforeConnecting) {
       {"negative speed", "speed = 30.0", "speed = -30.0", "speed"},
       {"gains and ranges differ in length", "gains = [1.0, 1.0, 1.0, 1.0, 1.0, 1.0, 1.0]          #",
        "gains = [1.0, 1.0, 1.0]          #", "gains"},
-      {"TOML syntax error", "name = \"ground glass\"", "name = \"ground glass", ""},
+      {"TOML syntax error", "name = \"ground glass\"", "name = \"ground glass", "TOML syntax"},
       {"unknown axis role", "role = \"detector_arm\"", "role = \"detector_wheel\"", "role"},
   };
   int refused = 0;

@@ -235,9 +235,9 @@ TEST(GonioSimProcess, ServesTheRigAndStopsCleanlyOnSigterm) {
   // Flicker 0.2 % rms dominates the noise at 3.9 uA: 1.5 % is over 7 sigma.
   EXPECT_NEAR(value / expected, 1.0, 0.015) << reading;
 
+  // The command log's row for that move: rig_time,axis,unit,target_deg,kind.
   const std::string log = read_file(dir + "/commands.csv");
-  EXPECT_NE(log.find("detector"), std::string::npos) << log;
-  EXPECT_NE(log.find("180"), std::string::npos) << log;
+  EXPECT_NE(log.find(",detector,2,180,move\n"), std::string::npos) << log;
 
   ASSERT_EQ(sim.terminate_and_wait(SIGTERM), 0) << read_file(dir + "/stderr.txt");
   // The final line was written before the exit; it is still in the pipe.

@@ -11,6 +11,7 @@
 
 #include <cstdio>
 #include <random>
+#include <set>
 #include <filesystem>
 #include <sstream>
 #include <stdlib.h>
@@ -286,10 +287,12 @@ INSTANTIATE_TEST_SUITE_P(Reliability, FaultScenario, ::testing::ValuesIn(scenari
 // so a link line logged after "point N-1 stored" belongs to point N (its move and reading) or to
 // the early start of point N+1's move: one of the two carries the flag.
 TEST(ReliabilityLink, LinkRetriesFlagTheirPoint) {
+  const std::set<std::string> wanted{"modbus_crc_tcp_garbled_frames", "modbus_connection_dropped",
+                                     "modbus_crc_rtu_line"};
+  std::set<std::string> ran;
   for (const Scenario& scenario : scenarios()) {
-    if (scenario.name != "modbus_crc_tcp_garbled_frames" && scenario.name != "modbus_connection_dropped" &&
-        scenario.name != "modbus_crc_rtu_line")
-      continue;
+    if (!wanted.contains(scenario.name)) continue;
+    ran.insert(scenario.name);
     std::vector<std::int64_t> afters;
     const Outcome o = run_scenario(scenario, afters);
     SCOPED_TRACE("scenario " + scenario.name + ", seed " + std::to_string(scenario.seed) + ", script:\n" + o.script);
@@ -309,6 +312,7 @@ TEST(ReliabilityLink, LinkRetriesFlagTheirPoint) {
           << flag_names(s.flags) << " and " << s.retries << " retries, and the next point none either";
     }
   }
+  EXPECT_EQ(ran, wanted) << "a scenario named here is no longer in scenarios()";
 }
 
 }  // namespace

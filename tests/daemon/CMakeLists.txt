@@ -6,6 +6,9 @@ foreach(src ${GONIO_DAEMON_TESTS})
   if(name STREQUAL "test_hardware")  # goniod's own wiring
     target_link_libraries(daemon_${name} PRIVATE goniod_core)
   endif()
+  if(name STREQUAL "test_export")  # reads the files back (tests/support/file_readers.hpp)
+    target_link_libraries(daemon_${name} PRIVATE gonio_test_file_readers)
+  endif()
   target_compile_definitions(daemon_${name} PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
     GONIOCTL_BIN="$<TARGET_FILE:gonioctl>")
 endforeach()

@@ -1,4 +1,4 @@
-// Export files read back by the project's parsers and compared with the samples they came from;
+// Export files read back by the test readers (tests/support/file_readers.hpp) and compared with the samples they came from;
 // Zemax TIS against independent integrals (closed form, Simpson, the albedo integrator).
 #include <gtest/gtest.h>
 
@@ -6,12 +6,14 @@
 #include <cstdio>
 #include <numbers>
 
+#include "file_readers.hpp"
 #include "gonio/analysis/albedo.hpp"
 #include "gonio/analysis/microfacet.hpp"
 #include "gonio/daemon/export.hpp"
 
 namespace gd = gonio::daemon;
 namespace ga = gonio::analysis;
+namespace gt = gonio::test;
 
 namespace {
 
@@ -77,7 +79,7 @@ TEST(ExportCsv, RoundTripsEverySampleAndTheMetadata) {
   const std::string text = gd::write_csv(metadata(), samples);
   EXPECT_NE(text.find("1/sr"), std::string::npos);
   EXPECT_NE(text.find("degrees"), std::string::npos);
-  const gd::CsvFile back = gd::parse_csv(text);
+  const gt::CsvFile back = gt::parse_csv(text);
   EXPECT_EQ(back.metadata, metadata());
   ASSERT_EQ(back.samples.size(), samples.size());
   for (std::size_t k = 0; k < samples.size(); ++k) {
@@ -98,14 +100,14 @@ TEST(ExportCsv, BadRowsNameTheLine) {
   std::string text = gd::write_csv(metadata(), paper_like());
   text += "0,1,2,sideways,1,1,1,0,0\n";
   try {
-    gd::parse_csv(text);
+    gt::parse_csv(text);
     FAIL() << "accepted a bad side";
-  } catch (const gd::ParseError& e) {
+  } catch (const gt::ParseError& e) {
     EXPECT_NE(std::string(e.what()).find("side must be"), std::string::npos) << e.what();
     EXPECT_NE(std::string(e.what()).find("line "), std::string::npos) << e.what();
   }
-  EXPECT_THROW(gd::parse_csv("theta_i,theta_o\n"), gd::ParseError);
-  EXPECT_THROW(gd::parse_csv(""), gd::ParseError);
+  EXPECT_THROW(gt::parse_csv("theta_i,theta_o\n"), gt::ParseError);
+  EXPECT_THROW(gt::parse_csv(""), gt::ParseError);
 }
 
 // The refracted angle of a source at theta_i from air into n = 1.51, degrees.
@@ -136,7 +138,7 @@ TEST(ExportZemax, MeasuredCellsRoundTripAndTisMatchesTheFile) {
                           "ScatterAzimuth\t37", "ScatterRadial", "\n\nMonochrome\nDataBegin\nTIS\t", "DataEnd",
                           "# out_of_plane: assumed"})
     EXPECT_NE(text.find(key), std::string::npos) << key;
-  const gd::ZemaxTable back = gd::parse_zemax(text);
+  const gd::ZemaxTable back = gt::parse_zemax(text);
   EXPECT_EQ(back.comments.at("wavelength_nm"), "632.8");
   EXPECT_EQ(back.comments.at("btdf_convention"), "transmitted");
   ASSERT_EQ(back.source_incidences, (std::vector<double>{0, 30, 60}));
@@ -268,10 +270,10 @@ TEST(ExportZemax, NeedsTheIndexAndSkipsIncidencesPastTheCriticalAngle) {
 
 TEST(ExportZemax, TruncatedOrInconsistentFilesAreRefused) {
   const auto text = gd::write_zemax(metadata(), gd::zemax_table(paper_like(), "transmission", metadata()));
-  EXPECT_THROW(gd::parse_zemax(text.substr(0, text.size() / 2)), gd::ParseError);
+  EXPECT_THROW(gt::parse_zemax(text.substr(0, text.size() / 2)), gt::ParseError);
   std::string wrong = text;
   wrong.replace(wrong.find("ScatterAzimuth\t37"), 17, "ScatterAzimuth\t38");
-  EXPECT_THROW(gd::parse_zemax(wrong), gd::ParseError);
+  EXPECT_THROW(gt::parse_zemax(wrong), gt::ParseError);
   EXPECT_THROW(gd::zemax_table(paper_like(), "reflection", metadata()), std::invalid_argument);
 }
 
@@ -281,7 +283,7 @@ TEST(ExportPabopto, OneFilePerIncidenceRoundTrips) {
   ASSERT_EQ(files.size(), 3u);
   std::size_t points = 0;
   for (const auto& [name, text] : files) {
-    const gd::PaboptoFile back = gd::parse_pabopto(text);
+    const gt::PaboptoFile back = gt::parse_pabopto(text);
     EXPECT_EQ(name, "transmission_" + std::to_string(static_cast<int>(back.intheta)));
     EXPECT_EQ(back.params.at("wavelength_nm"), "632.8");
     EXPECT_EQ(back.inphi, 180.0);  // the source direction's azimuth: forward scatter is phi 0
@@ -302,8 +304,8 @@ TEST(ExportPabopto, OneFilePerIncidenceRoundTrips) {
     }
   }
   EXPECT_EQ(points, samples.size() - 1);  // all but the masked one
-  EXPECT_THROW(gd::parse_pabopto("#format: theta phi BSDF\n1 2 3\n"), gd::ParseError);
-  EXPECT_THROW(gd::parse_pabopto("#param intheta 0\n1 2\n"), gd::ParseError);
+  EXPECT_THROW(gt::parse_pabopto("#format: theta phi BSDF\n1 2 3\n"), gt::ParseError);
+  EXPECT_THROW(gt::parse_pabopto("#param intheta 0\n1 2\n"), gt::ParseError);
 }
 
 TEST(ExportZemax, PlannerAngleNoiseAndTheHalfPlaneAtNormalIncidence) {

@@ -10,9 +10,10 @@ foreach(src ${GONIO_INTEGRATION_TESTS})
     GONIO_SIM_BIN="$<TARGET_FILE:gonio-sim>" GONIOD_BIN="$<TARGET_FILE:goniod>"
     GONIOCTL_BIN="$<TARGET_FILE:gonioctl>")
 endforeach()
-# The files test reads exports back with the project's parsers and goniod's database directly.
+# The files test reads exports back with the test readers (tests/support/file_readers.hpp) and
+# goniod's database directly.
 if(TARGET integration_test_files_e2e)
-  target_link_libraries(integration_test_files_e2e PRIVATE gonio_files SQLite::SQLite3)
+  target_link_libraries(integration_test_files_e2e PRIVATE gonio_test_file_readers gonio_files SQLite::SQLite3)
 endif()
 # Additive: the API security test speaks HTTP with its own headers and reads the database read-only.
 if(TARGET integration_test_api_auth)

@@ -1,11 +1,11 @@
 // Files out, end to end, as an operator makes them: gonio-sim (GGX alpha 0.394, n 1.51, lit from
 // air) + goniod (SimulatedRig), a short sweep at the paper's incidences submitted and followed
 // with the built gonioctl, then `gonioctl export --format csv|zemax|pabopto` and `gonioctl plot`
-// (SVG, PNG, --fit, --residuals). Every file is read back by the project's parsers and compared
-// with the database itself (gonio::daemon::Store on goniod's file: planned points joined with
-// their samples); the Zemax TIS is compared with the model's hemispherical integral; the SVG is
-// parsed for its curves and the PNG's header checked. Then names with path tricks: whatever
-// gonioctl accepts, it writes only inside the folder it was told.
+// (SVG, PNG, --fit, --residuals). Every file is read back by the test readers (file_readers.hpp)
+// and compared with the database itself (gonio::daemon::Store on goniod's file: planned points
+// joined with their samples); the Zemax TIS is compared with the model's hemispherical integral;
+// the SVG is parsed for its curves and the PNG's header checked. Then names with path tricks:
+// whatever gonioctl accepts, it writes only inside the folder it was told.
 #include <gtest/gtest.h>
 
 #include <sys/stat.h>
@@ -23,6 +23,7 @@
 
 #include <nlohmann/json.hpp>
 
+#include "file_readers.hpp"
 #include "gonio/analysis/albedo.hpp"
 #include "gonio/analysis/microfacet.hpp"
 #include "gonio/daemon/export.hpp"
@@ -179,7 +180,7 @@ TEST_F(FilesEndToEnd, CsvHoldsEverySampleOfTheDatabase) {
   const fs::path file = *out_ / "run.csv";
   const auto r = ctl({"export", run(), "--format", "csv", "--out", file.string()});
   ASSERT_EQ(r.exit_code, 0) << r.err;
-  const gd::CsvFile csv = gd::parse_csv(read(file));
+  const CsvFile csv = parse_csv(read(file));
   EXPECT_EQ(csv.metadata.run_id, run());
   EXPECT_EQ(csv.metadata.sample_index, 1.51);
   EXPECT_EQ(csv.metadata.lit_from, "air");
@@ -210,7 +211,7 @@ TEST_F(FilesEndToEnd, ZemaxCellsAreTheDatabaseValuesAndTheTisAgreesWithTheModel)
   const auto r = ctl({"export", run(), "--format", "zemax", "--out", file.string()});
   ASSERT_EQ(r.exit_code, 0) << r.err;
   EXPECT_EQ(r.err.find("warning"), std::string::npos) << r.err;  // no TIS above 1 any more
-  const gd::ZemaxTable table = gd::parse_zemax(read(file));
+  const gd::ZemaxTable table = parse_zemax(read(file));
   ASSERT_EQ(table.source_incidences, kIncidences);
   EXPECT_EQ(table.scatter_type, "BTDF");
   EXPECT_EQ(table.symmetry, "PlaneSymmetrical");
@@ -263,7 +264,7 @@ TEST_F(FilesEndToEnd, PaboptoFilesOnePerIncidenceWithTheDatabaseValues) {
     const fs::path file = folder / ("run" + run() + "_transmission_" + std::to_string(static_cast<int>(theta_i)) + ".txt");
     ASSERT_TRUE(fs::exists(file)) << file;
     EXPECT_NE(r.out.find(file.string()), std::string::npos) << r.out;
-    const gd::PaboptoFile back = gd::parse_pabopto(read(file));
+    const PaboptoFile back = parse_pabopto(read(file));
     EXPECT_EQ(back.intheta, theta_i);
     EXPECT_EQ(back.inphi, 180.0);
     const auto expected = measured(theta_i);

@@ -9,6 +9,12 @@ add_library(gonio_test_support STATIC run_command.cpp)
 target_include_directories(gonio_test_support PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(gonio_test_support PRIVATE gonio_warnings)
 
+# Readers of the export files (file_readers.hpp): the tests read every file goniod's writers make
+# back and compare it with the samples it came from. Test-only; the product keeps the writers.
+add_library(gonio_test_file_readers STATIC file_readers.cpp)
+target_include_directories(gonio_test_file_readers PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
+target_link_libraries(gonio_test_file_readers PUBLIC gonio_files PRIVATE gonio_warnings)
+
 # gonio_test_usbtmc: a simulated USBTMC detector for tests run under umockdev-wrapper
 # (usbtmc_device.hpp). Only when umockdev's development files are installed.
 if(TARGET PkgConfig::UMOCKDEV)

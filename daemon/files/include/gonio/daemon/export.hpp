@@ -1,6 +1,6 @@
 // Measured-BSDF files out of a run (docs/file-formats.md): CSV, Zemax/OpticStudio tabular BSDF
-// and pab-opto "Mountain" text. Writers and parsers are pure: text in, text out, no I/O, so the
-// tests (and fuzzers) read every file back and compare it with the samples it came from.
+// and pab-opto "Mountain" text. The writers are pure: samples in, text out, no I/O. The tests read
+// every file back (tests/support/file_readers.hpp) and compare it with the samples it came from.
 // Angles are degrees, BSDF values 1/sr.
 #pragma once
 
@@ -8,7 +8,6 @@
 #include <map>
 #include <stdexcept>
 #include <string>
-#include <string_view>
 #include <vector>
 
 namespace gonio::daemon {
@@ -37,20 +36,10 @@ struct ExportMetadata {
   bool operator==(const ExportMetadata&) const = default;
 };
 
-// Thrown by the parsers: names the line and what is wrong there.
-struct ParseError : std::runtime_error {
-  using std::runtime_error::runtime_error;
-};
-
 // ---- CSV ----
 // '#' header lines (units, conventions, metadata as "# key: value"), a column-name line, then
 // one row per sample: theta_i,theta_o,phi_o,side,bsdf,sigma,cos_corrected,flags,masked.
 std::string write_csv(const ExportMetadata& metadata, const std::vector<ExportSample>& samples);
-struct CsvFile {
-  ExportMetadata metadata;
-  std::vector<ExportSample> samples;
-};
-CsvFile parse_csv(std::string_view text);
 
 // ---- Zemax tabular BSDF (.bsdf) ----
 // One file for one side (the run's BTDF or BRDF), all incidences, in the layout of Zemax's
@@ -102,7 +91,6 @@ Direction zemax_direction(double theta0_deg, double radial_deg, double azimuth_d
 // azimuth, doubled for PlaneSymmetrical (the rows cover half the circle about w0).
 double zemax_tis(const ZemaxTable& table, std::size_t incidence);
 std::string write_zemax(const ExportMetadata& metadata, const ZemaxTable& table);
-ZemaxTable parse_zemax(std::string_view text);
 
 // ---- pab-opto Mountain text ----
 // One file per incidence (and side), as Radiance's pabopto2bsdf reads them: '#' header with
@@ -111,18 +99,9 @@ ZemaxTable parse_zemax(std::string_view text);
 // "theta<TAB>phi<TAB>value" lines, theta the polar angle of wo from the lit side's normal over the
 // whole sphere (|theta_o| in reflection, 180 - |theta_o| in transmission) and phi its azimuth
 // (phi_o, +180 for negative theta_o).
-struct PaboptoFile {
-  double intheta = 0, inphi = 0;
-  std::map<std::string, std::string> params;  // every "#param key value" line
-  struct Point {
-    double theta = 0, phi = 0, value = 0;
-  };
-  std::vector<Point> points;
-};
 // One file text per (side, incidence) present among the unmasked samples; key "<side>_<theta_i>".
 std::map<std::string, std::string> write_pabopto(const ExportMetadata& metadata,
                                                  const std::vector<ExportSample>& samples);
-PaboptoFile parse_pabopto(std::string_view text);
 
 // The azimuth of wo in the usual polar convention: phi_o for theta_o >= 0, phi_o + 180 mod 360
 // for negative theta_o (the other half of the plane).

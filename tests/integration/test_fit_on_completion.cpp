@@ -90,9 +90,9 @@ TEST(FitOnCompletion, APlanWithAFitTableIsFittedWhenItsRunCompletes) {
     if (f.value("model", "") == report["best"].get<std::string>()) alpha = f.value("alpha", 0.0);
   EXPECT_DOUBLE_EQ(done["data"].value("alpha", -1.0), alpha) << done.dump();
   EXPECT_NE(done.value("message", "").find(report["best"].get<std::string>()), std::string::npos) << done.dump();
-  // gonio-sim's ground glass is GGX 0.394: the point-value fit lands near it (it is biased by the
-  // aperture, so loosely).
-  EXPECT_NEAR(alpha, rig.options().alpha, 0.2 * rig.options().alpha) << report.dump();
+  // gonio-sim's ground glass is GGX 0.394: the point-value fit lands on it (0.3943; the 0.5 deg
+  // cone biases so wide a lobe by well under 1 %).
+  EXPECT_NEAR(alpha, rig.options().alpha, 0.02 * rig.options().alpha) << report.dump();
   // The event is also in the run's stored history.
   bool stored = false;
   auto [st_e, history] = rig.get("/v1/runs/" + std::to_string(run) + "/events");

@@ -343,7 +343,10 @@ TEST_P(SamplerChiSquare, MatchesPdfAndWeightIdentities) {
   expected.push_back(std::max(0.0, 1.0 - total) * kSamples);  // the rejections are a bin too
   observed.back() = rejected;
   const auto [chi2, dof] = chi_square(expected, observed);
-  const double p_value = dof > 0 ? chi2_p_value(chi2, dof) : 1.0;
+  // Bins with fewer than 5 expected samples are pooled: with too few left the test could not
+  // tell (the narrowest configurations keep 22).
+  ASSERT_GE(dof, 10) << "too few bins to judge the sampler";
+  const double p_value = chi2_p_value(chi2, dof);
   const double significance = 1e-3 / static_cast<double>(all_configs().size());  // Bonferroni
   EXPECT_GT(p_value, significance) << "chi2 = " << chi2 << " with " << dof << " dof";
   if (p_value <= significance) {  // name the worst bins to help whoever debugs this

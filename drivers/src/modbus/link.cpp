@@ -707,12 +707,14 @@ Status ModbusLink::transact(Request& rq) {
   auto backoff = std::chrono::duration<double, std::milli>(options_.backoff_initial);
   const auto backoff_max = std::chrono::duration<double, std::milli>(options_.backoff_max);
   bool reconnecting = false, reconnected = false;
-  // Off the wire. Ends early when an urgent request comes (this one yields to it and goes again
-  // right after: the link has just been used) or when this write's unit is held (it is refused).
+  // Off the wire. Ends early when an urgent request comes or has come since this attempt began
+  // (this one yields to it and goes again right after: the link has just been used), or when
+  // this write's unit is held (it is refused).
+  std::uint64_t done_before_attempt = 0;
   auto wait_backoff = [&] {
     const auto deadline = Clock::now() + std::chrono::duration_cast<Clock::duration>(backoff);
     std::unique_lock gate(gate_mutex_);
-    const std::uint64_t done = urgent_done_;
+    const std::uint64_t done = done_before_attempt;
     gate_cv_.wait_until(gate, deadline, [&] {
       return urgent_pending_.load() > 0 || urgent_done_ != done ||
              (rq.is_write() && writes_held(rq.frame.unit));
@@ -722,6 +724,10 @@ Status ModbusLink::transact(Request& rq) {
 
   for (;;) {
     wait_for_no_urgent();  // their retries, backoffs and reconnects wait for urgent requests
+    {
+      std::lock_guard gate(gate_mutex_);
+      done_before_attempt = urgent_done_;
+    }
     auto wire = lock_wire();
     if (urgent_pending()) continue;  // one came meanwhile: it takes the wire first
     // A held write is refused before it reconnects; attempt_locked checks again before it sends.

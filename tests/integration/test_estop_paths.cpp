@@ -2,7 +2,7 @@
 // an HTTP worker (live streams hold theirs), a fit, or a failing Modbus link's retries, it reaches
 // every axis, nothing moves after it, and the reply says per axis what the controller confirmed.
 // Each stop is checked against gonio-sim's own record (the command log, on its rig clock, which
-// this process reads through the ready line's clock_origin). The bounds are generous (they prove
+// this process reads through the ready line's clock_start_ns). The bounds are generous (they prove
 // the stop did not wait for a worker, a fit or a retry loop: before this path it waited 22.6 s
 // behind 8 streams and 0.65-1.2 s behind a failing link); bench/bench_estop_daemon.cpp measures.
 #include <gtest/gtest.h>

@@ -16,13 +16,6 @@ namespace gonio::test {
 
 using Clock = std::chrono::steady_clock;
 
-double sim_rig_now(const SimulatedRig& rig) {
-  const double origin = rig.sim_ready().at("clock_origin").get<double>();
-  const double scale = rig.sim_ready().at("time_scale").get<double>();
-  const double now = std::chrono::duration<double>(Clock::now().time_since_epoch()).count();
-  return (now - origin) * scale;
-}
-
 namespace {
 
 int connect_loopback(int port) {
@@ -114,7 +107,7 @@ EstopAudit estop_and_audit(SimulatedRig& rig, const std::string& body, const std
   httplib::Client client("127.0.0.1", std::atoi(url.c_str() + colon + 1));
   client.set_read_timeout(30, 0);
   httplib::Headers headers{{"Authorization", "Bearer " + rig.token()}};
-  out.request_rig = sim_rig_now(rig);
+  out.request_rig = rig.sim_rig_time();
   const auto sent = Clock::now();
   auto result = body.empty() ? client.Post("/v1/estop", headers)
                              : client.Post("/v1/estop", headers, body, content_type.c_str());

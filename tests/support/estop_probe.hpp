@@ -1,6 +1,7 @@
 // Probes of goniod's emergency stop from outside, shared by the end-to-end tests and the bench
 // (bench/bench_estop_daemon.cpp): live event streams held open on raw sockets, and one emergency
-// stop timed against gonio-sim's own record of it (its command log, on its rig clock).
+// stop timed against gonio-sim's own record of it (its command log, on its rig clock, which
+// SimulatedRig::sim_rig_time reads).
 #pragma once
 
 #include <atomic>
@@ -15,10 +16,6 @@
 #include "rig_harness.hpp"
 
 namespace gonio::test {
-
-// gonio-sim's rig time now, from its ready line's clock_origin and time_scale (the steady clock
-// is shared by the processes of one machine).
-double sim_rig_now(const SimulatedRig& rig);
 
 // `count` clients following GET /v1/events, each on its own connection, read by one thread that
 // drains what they receive. status(k) is the HTTP status the k-th stream was answered with

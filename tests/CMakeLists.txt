@@ -5,7 +5,7 @@
 # stage of scripts/test.sh runs against ThreadSanitizer builds of goniod and gonio-sim.
 set(GONIO_CONCURRENT_E2E_TESTS integration_test_goniod_sweep integration_test_goniod_control
   integration_test_estop_timing integration_test_api_requests integration_test_api_auth
-  integration_test_fit_on_completion integration_test_goniod_crash integration_test_estop_paths)
+  integration_test_fit_on_completion integration_test_goniod_crash integration_test_estop_paths integration_test_run_states)
 
 function(gonio_test name)
   cmake_parse_arguments(ARG "" "" "SOURCES;LIBS" ${ARGN})

@@ -15,6 +15,10 @@ endforeach()
 if(TARGET integration_test_files_e2e)
   target_link_libraries(integration_test_files_e2e PRIVATE gonio_test_file_readers gonio_files SQLite::SQLite3)
 endif()
+# The run-state test follows the live stream itself.
+if(TARGET integration_test_run_states)
+  target_link_libraries(integration_test_run_states PRIVATE PkgConfig::HTTPLIB)
+endif()
 # Additive: the API security test speaks HTTP with its own headers and reads the database read-only.
 if(TARGET integration_test_api_auth)
   target_link_libraries(integration_test_api_auth PRIVATE PkgConfig::HTTPLIB SQLite::SQLite3)

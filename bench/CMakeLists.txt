@@ -30,3 +30,10 @@ endif()
 if(TARGET bench_estop AND TARGET gonio_modbus_test_server)
   target_link_libraries(bench_estop PRIVATE gonio_modbus_test_server)
 endif()
+# bench_estop_daemon (issue 12): the emergency stop through goniod, against gonio-sim's command log
+# (tests/support estop_probe.hpp): healthy, 32 live streams, a link dropping replies, during fits.
+if(TARGET bench_estop_daemon AND TARGET gonio_test_support)
+  target_link_libraries(bench_estop_daemon PRIVATE gonio_protocol gonio_test_support)
+  add_dependencies(bench_estop_daemon goniod gonio-sim)
+  target_compile_definitions(bench_estop_daemon PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

@@ -89,6 +89,10 @@ std::string LinkOptions::validate() const {
     return "urgent_attempts must be 1..5 (an emergency stop's attempts, made back to back), got " +
            std::to_string(urgent_attempts);
   }
+  if (urgent_response_timeout.count() <= 0 || urgent_response_timeout > response_timeout) {
+    return "urgent_response_timeout must be 1 ms .. response_timeout, got " +
+           std::to_string(urgent_response_timeout.count()) + " ms";
+  }
   if (urgent_connect_timeout.count() <= 0 || urgent_connect_timeout > std::chrono::seconds(5)) {
     return "urgent_connect_timeout must be 1..5000 ms, got " +
            std::to_string(urgent_connect_timeout.count()) + " ms";
@@ -607,10 +611,11 @@ Status ModbusLink::attempt_locked(Request& rq, AttemptEnd& end) {
 
   int sent = -1;
   Clock::time_point frame_over{};  // RTU: the frame has left the line and its silence has passed
+  const auto timeout = rq.urgent ? urgent_timeout(request.size()) : options_.response_timeout;
   if (w.is_tcp) {
     transaction = ++w.transaction;
     const std::vector<std::uint8_t> adu = encode_tcp_adu(transaction, request);
-    sent = send_all(fd, adu, t0 + options_.response_timeout);
+    sent = send_all(fd, adu, t0 + timeout);
   } else {
     sent = modbus_send_raw_request(w.ctx, request.data(), static_cast<int>(request.size()));
     const double line = static_cast<double>(request.size() + 2) * w.char_seconds + w.gap_seconds;
@@ -625,7 +630,7 @@ Status ModbusLink::attempt_locked(Request& rq, AttemptEnd& end) {
     return st;
   }
 
-  const auto deadline = t0 + options_.response_timeout;
+  const auto deadline = t0 + timeout;
   int discarded = 0;
   std::uint8_t reply[MODBUS_MAX_ADU_LENGTH];
   for (;;) {
@@ -803,6 +808,14 @@ Status ModbusLink::transact(Request& rq) {
     if (retry_kind) e.message += " (after " + std::to_string(options_.max_retries) + " retries)";
     return fail(rq, std::move(e));
   }
+}
+
+std::chrono::milliseconds ModbusLink::urgent_timeout(std::size_t request_bytes) const {
+  // RTU: the request and its reply (a write's echo is as long as the request) on the line at its
+  // baud, each with its CRC and silent gap, twice over, plus 5 ms for the controller.
+  const double line = 2.0 * (2.0 * static_cast<double>(request_bytes + 2) * impl_->char_seconds + 2.0 * impl_->gap_seconds);
+  const auto rtu = std::chrono::milliseconds(static_cast<long>(std::ceil(line * 1e3)) + 5);
+  return std::min(options_.response_timeout, std::max(options_.urgent_response_timeout, rtu));
 }
 
 Status ModbusLink::transact_urgent(Request& rq) {

@@ -299,6 +299,9 @@ TEST(ModbusLinkOptions, UrgentSettingsAreChecked) {
   o.urgent_attempts = 6;
   EXPECT_NE(o.validate().find("got 6"), std::string::npos) << o.validate();
   o.urgent_attempts = 2;
+  o.urgent_response_timeout = o.response_timeout + std::chrono::milliseconds(1);
+  EXPECT_NE(o.validate().find("urgent_response_timeout"), std::string::npos) << o.validate();
+  o.urgent_response_timeout = std::chrono::milliseconds(25);
   o.urgent_connect_timeout = std::chrono::milliseconds(0);
   EXPECT_NE(o.validate().find("urgent_connect_timeout"), std::string::npos) << o.validate();
   auto link = ModbusLink::tcp({"127.0.0.1", 502}, o);

@@ -428,6 +428,28 @@ TEST_P(ModbusEstop, RefusedStopNamesTheAxisAtOnce) {
   EXPECT_TRUE(rig.server->move_log().empty());
 }
 
+// The stop's first frame is lost (no reply): it goes again after the urgent timeout (25 ms, or on
+// RTU twice the frames' line time), not after the 2 s a poll would wait, and is confirmed.
+TEST_P(ModbusEstop, ALostStopFrameIsSentAgainAfterTheUrgentTimeout) {
+  LinkOptions o = options(2000ms, 1000ms);
+  o.urgent_response_timeout = 25ms;
+  Rig rig(GetParam(), o);
+  ModbusAxis axis(rig.link, 1);
+  ASSERT_TRUE(axis.configure(settings()).ok());
+  rig.server->push_faults({{ServerFault::timeout, 0, 6}});
+  const auto t0 = Clock::now();
+  const Status st = axis.emergency_stop();
+  ASSERT_TRUE(st.ok()) << st.error().describe();
+  EXPECT_LT(Clock::now() - t0, kBound);
+  std::vector<Clock::time_point> stops;
+  for (const Arrival& a : rig.server->arrivals())
+    if (is_stop(a)) stops.push_back(a.at);
+  ASSERT_EQ(stops.size(), 2u);
+  EXPECT_GE(stops[1] - stops[0], 20ms);  // it waited for the first one's reply, briefly
+  EXPECT_LT(stops[1] - stops[0], 200ms);
+  EXPECT_EQ(rig.link->stats().urgent, 1u);
+}
+
 // The controller is gone: the stop tries one connect and reports the axis unconfirmed at once
 // (the link's 2 s timeouts, 1 s backoffs and 3 reconnects are not its business).
 TEST_P(ModbusEstop, UnreachableControllerIsReportedAtOnce) {

@@ -4,6 +4,7 @@
 #include <modbus.h>
 #include <netinet/in.h>
 #include <poll.h>
+#include <netinet/tcp.h>
 #include <sys/socket.h>
 #include <termios.h>
 #include <unistd.h>
@@ -372,6 +373,10 @@ void TestModbusServer::run() {
     if (listen_at >= 0 && (fds[listen_at].revents & POLLIN)) {
       const int fd = ::accept(listen_fd_, nullptr, nullptr);
       if (fd >= 0) {
+        // As a controller's stack (and gonio-sim) does: a late reply followed by the next one is
+        // two small writes, which Nagle would hold for the client's delayed ACK (40 ms).
+        const int nodelay = 1;
+        ::setsockopt(fd, IPPROTO_TCP, TCP_NODELAY, &nodelay, sizeof nodelay);
         std::lock_guard lock(mutex_);
         if (client_fd_ >= 0) ::close(client_fd_);
         client_fd_ = fd;

@@ -62,8 +62,12 @@ struct LinkOptions {
   std::chrono::milliseconds backoff_max{100};
   int max_reconnects = 2;                           // reconnect attempts per request
   // Urgent requests (the emergency stop's write): attempts made back to back, never sleeping, on
-  // a timeout, a garbled reply or a dropped connection; each waits response_timeout at most.
-  int urgent_attempts = 2;
+  // a timeout, a garbled reply or a dropped connection; each waits urgent_response_timeout at most
+  // (on RTU at least twice the request's and reply's line time at the baud, plus the gaps). A
+  // controller answers a register write in a few milliseconds: a lost frame is sent again after
+  // 25 ms, not after the 200 ms a poll may wait, so one lost frame costs the stop 25 ms.
+  int urgent_attempts = 4;
+  std::chrono::milliseconds urgent_response_timeout{25};
   // On a link that is down an urgent request tries one connect this long, then fails at once.
   std::chrono::milliseconds urgent_connect_timeout{100};
   LogSink log;                                      // may be empty: no logs
@@ -147,6 +151,7 @@ class ModbusLink {
   Status check_request(const Request& request) const;
   Status transact(Request& request);         // normal: yields, retries, backs off, reconnects
   Status transact_urgent(Request& request);  // urgent: pre-empts, bounded, never sleeps
+  std::chrono::milliseconds urgent_timeout(std::size_t request_bytes) const;
   // With the wire lock held. One frame out and its reply in; a normal request's wait for the
   // reply's first byte ends (preempted) when an urgent request comes, as does a connect with
   // `abandonable`.

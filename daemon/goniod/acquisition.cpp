@@ -172,6 +172,14 @@ gd::Status PointAcquisition::wait_in_position(const ga::AxisAngles& target, doub
         return error_of(gd::ErrorKind::not_homed,
                         "axis " + hardware_.describe_axis(k) + " lost its homing (controller reset?)", true);
       }
+      if (state->stop_input.value_or(false)) {
+        homed_ = false;  // the drive may have dropped its torque
+        return error_of(gd::ErrorKind::device_fault,
+                        "axis " + hardware_.describe_axis(k) +
+                            ": its hardware stop input is active (the emergency-stop button?); release it, "
+                            "clear the controller's alarm, then resume (the axes are homed again)",
+                        false);
+      }
       if (state->faults.any()) {
         std::string what = state->faults.stall ? "stalled"
                            : state->faults.limit ? "hit a limit switch"

@@ -223,7 +223,7 @@ double storage_rate(const std::string& dir, double budget_seconds, int& committe
       run.points.push_back(p);
     }
     const std::int64_t id = store.create_run(run);
-    store.set_state(id, gd::RunState::running, "");
+    store.transition(id, gd::RunTransition::start, "");
     gd::SampleRecord s;
     s.run_id = id;
     s.readback_json = R"({"detector":180.001,"sample":-0.001})";

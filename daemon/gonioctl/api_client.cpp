@@ -146,6 +146,29 @@ Result ApiClient::get(const std::string& path) {
   return check(res->status, res->body, "GET " + path);
 }
 
+nlohmann::json ApiClient::get_all(const std::string& path, const std::string& key) {
+  nlohmann::json all = get(path).json;
+  if (!all.is_object() || !all.contains(key) || !all[key].is_array())
+    throw ClientError(kExitRefused, "unexpected answer from goniod to GET " + path + ": no '" + key + "' list");
+  const std::string join = path.find('?') == std::string::npos ? "?" : "&";
+  nlohmann::json next = all.value("next", nlohmann::json());
+  while (next.is_number_integer()) {
+    const auto after = next.get<std::int64_t>();
+    const std::string page_path = path + join + "after=" + std::to_string(after);
+    const nlohmann::json page = get(page_path).json;
+    if (!page.is_object() || !page.contains(key) || !page[key].is_array())
+      throw ClientError(kExitRefused, "unexpected answer from goniod to GET " + page_path + ": no '" + key + "' list");
+    for (const auto& row : page[key]) all[key].push_back(row);
+    next = page.value("next", nlohmann::json());
+    // A cursor that does not advance would loop for ever: a goniod bug, said as such.
+    if (next.is_number_integer() && next.get<std::int64_t>() <= after)
+      throw ClientError(kExitRefused, "goniod's pages of GET " + path + " do not advance (next " + next.dump() +
+                                          " after " + std::to_string(after) + "): report this with goniod's version");
+  }
+  all["next"] = nullptr;
+  return all;
+}
+
 Result ApiClient::post(const std::string& path, const nlohmann::json& body) {
   const httplib::Headers headers{{"Authorization", "Bearer " + bearer()}};
   auto res = impl_->http.Post(path.c_str(), headers, body.dump(), "application/json");

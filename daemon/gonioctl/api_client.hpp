@@ -69,6 +69,11 @@ class ApiClient {
   // start goniod), 401 -> kExitUnauthorized (names the token file), other -> kExitRefused with
   // goniod's message.
   Result get(const std::string& path);
+  // Every page of a paged list (GET /v1/runs, /v1/runs/{id}/samples, /events; docs/api.md,
+  // "Pages"): follows `next` until it is null and returns the first page's body with `key`
+  // holding every row in order and `next` null. Throws ClientError like get(), and kExitRefused
+  // when goniod's `next` does not move forward.
+  nlohmann::json get_all(const std::string& path, const std::string& key);
   // POSTs need the token: reads it from config.token_file if config.token is empty.
   Result post(const std::string& path, const nlohmann::json& body);
 

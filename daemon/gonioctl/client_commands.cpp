@@ -190,7 +190,7 @@ int follow(ApiClient& client, std::int64_t id, const CommonOptions& o) {
   Progress p;
   std::int64_t after = 0, last_printed_done = -1;
   // Events so far (the stream starts after them); the run may already have ended.
-  const json so_far = client.get(path + "/events").json;
+  const json so_far = client.get_all(path + "/events", "events");
   auto apply = [&](const std::string& kind, const std::string& message, const json& data) {
     if (kind == "point") {
       p.done = integer(data, "done");
@@ -310,6 +310,7 @@ void add_client_commands(CLI::App& app, int& exit_code) {
   // Options live as long as the app: CLI11 writes into them during parse.
   static CommonOptions o;
   static std::string plan_file, run_id, format = "csv";
+  static std::int64_t runs_limit = 0, runs_after = -1;
   static bool dry_run = false, follow_run = false;
 
   auto* run = app.add_subcommand("run", "submit a plan file to goniod (and follow it)");
@@ -362,14 +363,22 @@ void add_client_commands(CLI::App& app, int& exit_code) {
     return int{kExitOk};
   }));
 
-  auto* runs = app.add_subcommand("runs", "list the runs goniod knows");
+  auto* runs = app.add_subcommand("runs", "list the runs goniod knows, a page at a time");
+  runs->add_option("--limit", runs_limit, "runs per page (goniod's default 100, at most 1000)")
+      ->check(CLI::Range(std::int64_t{1}, std::int64_t{1000}));
+  runs->add_option("--after", runs_after, "list the runs after this run id (the 'next' a page ends with)")
+      ->check(CLI::NonNegativeNumber);
   add_common_options(runs, o);
   runs->callback(guarded(exit_code, [] {
-    const json r = connect(o)->get("/v1/runs").json;
+    std::string query;
+    if (runs_limit > 0) query += "limit=" + std::to_string(runs_limit);
+    if (runs_after >= 0) query += (query.empty() ? "" : "&") + std::string("after=") + std::to_string(runs_after);
+    const json r = connect(o)->get("/v1/runs" + (query.empty() ? "" : "?" + query)).json;
     if (o.json_out) {
       std::cout << r.dump(2) << "\n";
       return int{kExitOk};
     }
+    const json next = r.value("next", json());
     std::printf("%6s  %-10s  %15s  %9s  %-20s  %s\n", "RUN", "STATE", "POINTS", "EST.TIME", "CREATED", "PLAN");
     for (const auto& x : r.value("runs", json::array())) {
       const std::string points = std::to_string(integer(x, "cursor")) + "/" + std::to_string(integer(x, "points"));
@@ -377,6 +386,10 @@ void add_client_commands(CLI::App& app, int& exit_code) {
                   str(x, "state").c_str(), points.c_str(), hms(num(x, "estimated_rig_time")).c_str(),
                   str(x, "created_at").c_str(), str(x, "plan_name").c_str());
     }
+    // Stdout stays the table; where the next page starts goes to stderr.
+    if (next.is_number_integer())
+      std::cerr << "more runs follow: gonioctl runs --after " << next.get<std::int64_t>()
+                << (runs_limit > 0 ? " --limit " + std::to_string(runs_limit) : std::string()) << "\n";
     return int{kExitOk};
   }));
 
@@ -419,7 +432,7 @@ void add_client_commands(CLI::App& app, int& exit_code) {
   samples->add_option("--format", format, "csv (default) or json")->check(CLI::IsMember({"csv", "json"}));
   add_common_options(samples, o);
   samples->callback(guarded(exit_code, [] {
-    const json r = connect(o)->get(run_path(run_id) + "/samples").json;
+    const json r = connect(o)->get_all(run_path(run_id) + "/samples", "samples");
     if (o.json_out || format == "json") std::cout << r.dump(2) << "\n";
     else print_samples_csv(r.value("samples", json::array()));
     return int{kExitOk};
@@ -429,7 +442,7 @@ void add_client_commands(CLI::App& app, int& exit_code) {
   events->add_option("RUN", run_id, "run id")->required();
   add_common_options(events, o);
   events->callback(guarded(exit_code, [] {
-    const json r = connect(o)->get(run_path(run_id) + "/events").json;
+    const json r = connect(o)->get_all(run_path(run_id) + "/events", "events");
     if (o.json_out) {
       std::cout << r.dump(2) << "\n";
       return int{kExitOk};

@@ -1,5 +1,5 @@
 // gonioctl export: a run's samples as CSV, Zemax tabular BSDF or pab-opto Mountain text
-// (docs/file-formats.md). Reads GET /v1/runs/{id}, /v1/runs/{id}/samples and /v1/rig; the file
+// (docs/file-formats.md). Reads GET /v1/runs/{id}, /v1/runs/{id}/samples (every page) and /v1/rig; the file
 // writers are the pure ones of gonio/daemon/export.hpp.
 #include "files_commands.hpp"
 
@@ -109,7 +109,7 @@ int run_export(const ExportOptions& o) {
   check_run_id(o.run_id);
   ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
   const json run = client.get("/v1/runs/" + o.run_id).json;
-  const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
+  const json body = client.get_all("/v1/runs/" + o.run_id + "/samples", "samples");
   const json rig = client.get("/v1/rig").json;
   const gd::ExportMetadata metadata = metadata_from(run, rig, o.run_id);
   const std::vector<gd::ExportSample> samples = samples_from(body);
@@ -195,7 +195,7 @@ int run_plot(const PlotCommandOptions& o) {
     throw ClientError(kExitUsage, "--out " + o.out + ": name a .svg or .png file");
   check_run_id(o.run_id);
   ApiClient client(ClientConfig::resolve({o.url, o.token_file}));
-  const json body = client.get("/v1/runs/" + o.run_id + "/samples").json;
+  const json body = client.get_all("/v1/runs/" + o.run_id + "/samples", "samples");
   const json rig = client.get("/v1/rig").json;
   const json sample = rig.value("sample", json::object());
   gd::PlotOptions options;

@@ -39,7 +39,8 @@ std::vector<std::string> flag_names(std::uint32_t flags) {
   return out;
 }
 
-gp::RunMessage to_message(const daemon::RunRecord& r, bool with_plan) {
+// A run as the API shows it; the plan text only where one run is asked for (GET /v1/runs/{id}).
+gp::RunMessage to_message(const daemon::RunSummary& r, const std::string& plan_toml = "") {
   gp::RunMessage m;
   m.id = r.id;
   m.state = daemon::to_string(r.state);
@@ -52,7 +53,7 @@ gp::RunMessage to_message(const daemon::RunRecord& r, bool with_plan) {
   m.points = r.point_count;
   m.samples = r.sample_count;
   m.estimated_rig_time = r.estimated_rig_time;
-  if (with_plan) m.plan_toml = r.plan_toml;
+  m.plan_toml = plan_toml;
   return m;
 }
 
@@ -96,6 +97,67 @@ std::optional<std::int64_t> find_run(const httplib::Request& req, httplib::Respo
   return id;
 }
 
+// A cursor or a count in a query string: digits only (18 at most: no overflow).
+std::optional<std::int64_t> whole_number(const std::string& text) {
+  if (text.empty() || text.size() > 18 || text.find_first_not_of("0123456789") != std::string::npos)
+    return std::nullopt;
+  return std::stoll(text);
+}
+
+// The lists that come in pages: ?limit=N&after=CURSOR, the answer's `next` the cursor of the
+// following page (null on the last). docs/api.md, "Pages".
+struct PageSpec {
+  const char* rows;            // what a page holds
+  const char* cursor;          // what `after` names
+  std::size_t default_limit, max_limit;
+  std::int64_t from_start;     // `after` when it is not given
+};
+constexpr PageSpec kRunPages{"runs", "a run id", 100, 1000, 0};
+constexpr PageSpec kSamplePages{"samples", "a point index", 1000, 10000, -1};
+constexpr PageSpec kEventPages{"events", "an event id", 1000, 10000, 0};
+
+struct PageQuery {
+  std::int64_t after = 0;
+  std::size_t limit = 0;
+};
+
+// The page a request asks for; sends 400 naming the bad parameter and returns nullopt otherwise.
+std::optional<PageQuery> page_query(const httplib::Request& req, httplib::Response& res, const PageSpec& spec) {
+  PageQuery q{spec.from_start, spec.default_limit};
+  if (req.has_param("limit")) {
+    const std::string text = req.get_param_value("limit");
+    const auto n = whole_number(text);
+    if (!n || *n < 1 || static_cast<std::size_t>(*n) > spec.max_limit) {
+      send_error(res, gp::ErrorCode::bad_request,
+                 "'limit' must be a whole number from 1 to " + std::to_string(spec.max_limit) + " (" + spec.rows +
+                     " per page; " + std::to_string(spec.default_limit) + " when not given), not '" + echo(text) + "'");
+      return std::nullopt;
+    }
+    q.limit = static_cast<std::size_t>(*n);
+  }
+  if (req.has_param("after")) {
+    const std::string text = req.get_param_value("after");
+    const auto n = whole_number(text);
+    if (!n) {
+      send_error(res, gp::ErrorCode::bad_request,
+                 std::string("'after' must be ") + spec.cursor + " (a whole number >= 0: the previous page's 'next'; " +
+                     "leave it out for the first page), not '" + echo(text) + "'");
+      return std::nullopt;
+    }
+    q.after = *n;
+  }
+  return q;
+}
+
+// Rows were read with limit + 1: one more than the page means a next page, whose cursor is the
+// last row kept.
+template <class Row, class Cursor>
+json next_page(std::vector<Row>& rows, std::size_t limit, Cursor cursor_of) {
+  if (rows.size() <= limit) return nullptr;
+  rows.resize(limit);
+  return cursor_of(rows.back());
+}
+
 bool blank(const std::string& text) {
   return std::all_of(text.begin(), text.end(), [](char c) { return c == ' ' || c == '\t' || c == '\r' || c == '\n'; });
 }
@@ -123,9 +185,9 @@ const std::vector<Endpoint>& endpoints() {
   static const std::vector<Endpoint> all = {
       {std::regex("/v1/status"), {"GET"}, {}},
       {std::regex("/v1/rig"), {"GET"}, {}},
-      {std::regex("/v1/runs"), {"GET", "POST"}, {}},
+      {std::regex("/v1/runs"), {"GET", "POST"}, {"limit", "after"}},
       {std::regex("/v1/runs/[^/]+"), {"GET"}, {}},
-      {std::regex("/v1/runs/[^/]+/(samples|events)"), {"GET"}, {}},
+      {std::regex("/v1/runs/[^/]+/(samples|events)"), {"GET"}, {"limit", "after"}},
       {std::regex("/v1/runs/[^/]+/fits"), {"GET", "POST"}, {}},
       {std::regex("/v1/runs/[^/]+/(pause|resume|abort)"), {"POST"}, {}},
       {std::regex("/v1/estop"), {"POST"}, {}},
@@ -299,9 +361,11 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     }
     for (const auto& [key, value] : req.params)
       if (std::find(endpoint->params.begin(), endpoint->params.end(), key) == endpoint->params.end()) {
+        std::string takes;
+        for (const auto& p : endpoint->params) takes += (takes.empty() ? "" : ", ") + p;
         send_error(res, gp::ErrorCode::bad_request,
                    "unknown query parameter '" + echo(key) + "' for " + method + " " + echo(req.path) +
-                       (endpoint->params.empty() ? " (it takes none)" : " (it takes: after)"));
+                       (takes.empty() ? " (it takes none)" : " (it takes: " + takes + ")"));
         return R::Handled;
       }
     if (read) return R::Unhandled;
@@ -335,27 +399,42 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     send(res, 200, m);
   });
   s.Get("/v1/rig", [this](const httplib::Request&, httplib::Response& res) { send(res, 200, gp::to_json(rig_)); });
-  s.Get("/v1/runs", [this](const httplib::Request&, httplib::Response& res) {
+  // Lists come in pages (PageSpec); the store reads one row more than the page to know whether
+  // another follows. Reads go through the store's read connections: they never wait for a commit.
+  s.Get("/v1/runs", [this](const httplib::Request& req, httplib::Response& res) {
+    const auto page = page_query(req, res, kRunPages);
+    if (!page) return;
+    auto runs = store_.runs(page->after, page->limit + 1);
+    const json next = next_page(runs, page->limit, [](const daemon::RunSummary& r) { return r.id; });
     json list = json::array();
-    for (const auto& r : store_.runs()) list.push_back(to_message(r, false));
-    send(res, 200, json{{"runs", list}});
+    for (const auto& r : runs) list.push_back(to_message(r));
+    send(res, 200, json{{"runs", list}, {"next", next}});
   });
   s.Get(R"(/v1/runs/([^/]+))", [this](const httplib::Request& req, httplib::Response& res) {
     const auto id = find_run(req, res, store_);
     if (!id) return;
-    send(res, 200, to_message(*store_.run(*id), true));
+    const auto run = store_.run(*id);
+    send(res, 200, to_message(*run, run->plan_toml));
   });
   s.Get(R"(/v1/runs/([^/]+)/samples)", [this](const httplib::Request& req, httplib::Response& res) {
     const auto id = find_run(req, res, store_);
     if (!id) return;
-    const auto points = store_.planned_points(*id);
+    const auto page = page_query(req, res, kSamplePages);
+    if (!page) return;
+    auto samples = store_.samples(*id, page->after, page->limit + 1);
+    const json next = next_page(samples, page->limit, [](const daemon::SampleRecord& x) { return x.point_index; });
+    // The geometry of this page's points only.
+    std::vector<daemon::PlannedPoint> points;
+    if (!samples.empty()) points = store_.planned_points(*id, samples.front().point_index, samples.back().point_index);
+    std::size_t at = 0;
     json list = json::array();
-    for (const auto& x : store_.samples(*id)) {
+    for (const auto& x : samples) {
       gp::SampleMessage m;
       m.run_id = x.run_id;
       m.point = x.point_index;
-      if (x.point_index >= 0 && static_cast<size_t>(x.point_index) < points.size()) {
-        const auto& p = points[static_cast<size_t>(x.point_index)];
+      while (at < points.size() && points[at].index < x.point_index) ++at;
+      if (at < points.size() && points[at].index == x.point_index) {
+        const auto& p = points[at];
         m.theta_i = p.theta_i;
         m.theta_o = p.theta_o;
         m.phi_o = p.phi_o;
@@ -381,14 +460,18 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
       m.taken_at = x.taken_at;
       list.push_back(m);
     }
-    send(res, 200, json{{"run_id", *id}, {"samples", list}});
+    send(res, 200, json{{"run_id", *id}, {"samples", list}, {"next", next}});
   });
   s.Get(R"(/v1/runs/([^/]+)/events)", [this](const httplib::Request& req, httplib::Response& res) {
     const auto id = find_run(req, res, store_);
     if (!id) return;
+    const auto page = page_query(req, res, kEventPages);
+    if (!page) return;
+    auto events = store_.events(*id, page->after, page->limit + 1);
+    const json next = next_page(events, page->limit, [](const daemon::EventRecord& e) { return e.id; });
     json list = json::array();
-    for (const auto& e : store_.events(*id)) list.push_back(to_message(e));
-    send(res, 200, json{{"run_id", *id}, {"events", list}});
+    for (const auto& e : events) list.push_back(to_message(e));
+    send(res, 200, json{{"run_id", *id}, {"events", list}, {"next", next}});
   });
   s.Post("/v1/runs", [this](const httplib::Request& req, httplib::Response& res) {
     if (blank(req.body))
@@ -425,7 +508,7 @@ Api::Api(const gp::Rig& rig, daemon::Store& store, Engine& engine, EventHub& hub
     check.references = expanded.estimate.references;
     if (submit.dry_run) return send(res, 200, json{{"dry_run", true}, {"plan", check}});
     const std::int64_t id = engine_.submit(plan, expanded, submit.plan_toml);
-    send(res, 201, json{{"id", id}, {"plan", check}, {"run", to_message(*store_.run(id), false)}});
+    send(res, 201, json{{"id", id}, {"plan", check}, {"run", to_message(*store_.run(id))}});
   });
   auto command = [this](const char* verb) {
     return [this, verb](const httplib::Request& req, httplib::Response& res) {

@@ -7,6 +7,7 @@
 #include <cmath>
 #include <cstdio>
 #include <ctime>
+#include <stdexcept>
 
 #include "gonio/daemon/rig_model.hpp"
 #include "gonio/protocol/version.hpp"
@@ -133,13 +134,40 @@ void Engine::event(std::int64_t run_id, const std::string& kind, const std::stri
   if (events_) events_(e);
 }
 
-void Engine::change_state(std::int64_t run_id, daemon::RunState state, const std::string& reason,
+namespace {
+// The store's transition that takes a run to `state` (until the engine names its transitions):
+// `running` is start from queued, else resume from paused or suspended.
+daemon::TransitionResult transition_to(daemon::Store& store, std::int64_t run_id, RunState state,
+                                       const std::string& reason, const daemon::EventRecord* e) {
+  using T = daemon::RunTransition;
+  switch (state) {
+    case RunState::running: {
+      const auto started = store.transition(run_id, T::start, reason, e);
+      if (started.applied || started.found == RunState::running) return started;
+      return store.transition(run_id, T::resume, reason, e);
+    }
+    case RunState::paused: return store.transition(run_id, T::pause, reason, e);
+    case RunState::suspended: return store.transition(run_id, T::suspend, reason, e);
+    case RunState::completed: return store.transition(run_id, T::complete, reason, e);
+    case RunState::aborted: return store.transition(run_id, T::abort, reason, e);
+    case RunState::failed: return store.transition(run_id, T::fail, reason, e);
+    case RunState::queued: break;
+  }
+  throw std::logic_error("no transition leads to queued");
+}
+}  // namespace
+
+bool Engine::change_state(std::int64_t run_id, daemon::RunState state, const std::string& reason,
                           const std::string& kind, const std::string& message, const std::string& data_json,
                           const std::function<void(EngineStatus&)>& status_change) {
   auto e = make_event(run_id, kind, message, data_json);
-  e.id = store_.set_state(run_id, state, reason, &e);  // throws before anything is published
+  // Throws before anything is published; refused (another state won the race): nothing to say.
+  const auto result = transition_to(store_, run_id, state, reason, &e);
+  if (!result.applied) return false;
+  e.id = result.event_id;
   if (status_change) set_status(status_change);       // /v1/status agrees before the event is out
   if (events_) events_(e);
+  return true;
 }
 
 std::int64_t Engine::submit(const daemon::Plan& plan, const daemon::ExpandedPlan& expanded,
@@ -311,14 +339,15 @@ void Engine::worker() {
       if (shutdown_) return;
     }
     bool blocked = false;
-    std::optional<daemon::RunRecord> waiting;  // the paused or suspended run the engine waits on
+    std::optional<daemon::RunSummary> waiting;  // the paused or suspended run the engine waits on
     std::map<std::int64_t, std::string> held;
     {
       std::lock_guard lock(mutex_);
       held = held_;
     }
     try {
-      for (const daemon::RunRecord& r : store_.runs()) {
+      for (const daemon::RunSummary& r :
+           store_.runs_in_states({RunState::queued, RunState::running, RunState::paused, RunState::suspended})) {
         if (held.count(r.id)) {
           blocked = true;
           continue;
@@ -333,7 +362,7 @@ void Engine::worker() {
         }
       }
       if (!next && !blocked) {
-        for (const daemon::RunRecord& r : store_.runs())
+        for (const daemon::RunSummary& r : store_.runs_in_states({RunState::queued}))
           if (r.state == RunState::queued) {
             next = r.id;
             break;
@@ -619,9 +648,9 @@ void Engine::run_one(std::int64_t run_id) {
     return;
   }
   const bool resumed = run->state == RunState::running && run->cursor > 0;
-  if (run->state == RunState::queued) {
-    change_state(run_id, RunState::running, "", "state", "running", json{{"state", "running"}}.dump());
-  }
+  if (run->state == RunState::queued &&
+      !change_state(run_id, RunState::running, "", "state", "running", json{{"state", "running"}}.dump()))
+    return;  // aborted (or paused) since it was read: it is not measured
   const auto points = store_.planned_points(run_id);
   const double started_at = rig_now();
   {

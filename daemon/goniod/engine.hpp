@@ -92,7 +92,8 @@ class Engine {
   void event(std::int64_t run_id, const std::string& kind, const std::string& message,
              const std::string& data_json = "{}");
   // The run's new state and the event announcing it, in one transaction; throws StoreError.
-  void change_state(std::int64_t run_id, daemon::RunState state, const std::string& reason,
+  // False when the store refused it (the run had left the states it may come from).
+  bool change_state(std::int64_t run_id, daemon::RunState state, const std::string& reason,
                     const std::string& kind, const std::string& message, const std::string& data_json,
                     const std::function<void(EngineStatus&)>& status_change = {});
 

@@ -91,7 +91,7 @@ void Fitter::start() {
 
 std::vector<std::int64_t> Fitter::runs_owing_plan_fits() {
   std::vector<std::int64_t> owed;
-  for (const daemon::RunRecord& run : store_.runs()) {
+  for (const daemon::RunSummary& run : store_.runs_in_states({daemon::RunState::completed})) {
     if (run.state != daemon::RunState::completed) continue;
     const auto requests = plan_fit_requests(run.id);
     if (!requests || requests->empty()) continue;

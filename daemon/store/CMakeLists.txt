@@ -1,4 +1,5 @@
-# The sample store: SQLite in WAL mode, schema migrations, runs, samples, events, fits.
-add_library(gonio_store src/store.cpp)
+# The sample store: SQLite in WAL mode, schema migrations, runs and their state machine, samples,
+# events, fits.
+add_library(gonio_store src/store.cpp src/run_state.cpp)
 target_include_directories(gonio_store PUBLIC include)
 target_link_libraries(gonio_store PRIVATE SQLite::SQLite3 gonio_warnings)

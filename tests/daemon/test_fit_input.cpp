@@ -79,6 +79,7 @@ class FitInputTest : public ::testing::Test {
     }
     const ga::Microfacet<double> model{ga::Distribution::ggx, alpha};
     const double n = rig.sample.index;
+    store.transition(id, gd::RunTransition::start, "");  // samples commit only while running
     for (const auto& p : run.points) {
       const ga::Directions d = ga::directions_from_point(
           {ga::deg_to_rad(p.theta_i), medium, ga::deg_to_rad(p.theta_o), ga::Lobe::transmission, 0, 0});

@@ -23,3 +23,7 @@ endif()
 if(TARGET integration_test_fit_on_completion)
   target_link_libraries(integration_test_fit_on_completion PRIVATE PkgConfig::HTTPLIB gonio_files)
 endif()
+# Additive: the pages test writes a big run into goniod's database (the store, and SQLite in bulk).
+if(TARGET integration_test_api_pages)
+  target_link_libraries(integration_test_api_pages PRIVATE gonio_store SQLite::SQLite3)
+endif()

@@ -26,10 +26,18 @@ inline std::int64_t submit(SimulatedRig& rig, const std::string& plan_toml, cons
   return body.at("id").get<std::int64_t>();
 }
 
+// Every stored sample of the run: each page of GET /v1/runs/{id}/samples, following `next`.
 inline nlohmann::json samples(const SimulatedRig& rig, std::int64_t run) {
-  auto [status, body] = rig.get("/v1/runs/" + std::to_string(run) + "/samples");
-  EXPECT_EQ(status, 200) << body.dump();
-  return status == 200 ? body.at("samples") : nlohmann::json::array();
+  nlohmann::json all = nlohmann::json::array();
+  std::string path = "/v1/runs/" + std::to_string(run) + "/samples";
+  for (;;) {
+    auto [status, body] = rig.get(path);
+    EXPECT_EQ(status, 200) << body.dump();
+    if (status != 200) return nlohmann::json::array();
+    for (const auto& s : body.at("samples")) all.push_back(s);
+    if (!body.contains("next") || !body["next"].is_number_integer()) return all;
+    path = "/v1/runs/" + std::to_string(run) + "/samples?after=" + std::to_string(body["next"].get<std::int64_t>());
+  }
 }
 
 // Move targets in the command log outside their axis's soft limits (axes matched by unit), each

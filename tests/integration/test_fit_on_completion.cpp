@@ -131,12 +131,13 @@ TEST(FitOnCompletion, AFitOwedWhenGoniodStoppedRunsAtTheNextStart) {
     copy.estimated_rig_time = run->estimated_rig_time;
     copy.points = store.planned_points(first);
     owed = store.create_run(copy);
+    ASSERT_TRUE(store.transition(owed, daemon::RunTransition::start, "").applied);
     std::int64_t cursor = 0;
     for (daemon::SampleRecord s : store.samples(first)) {
       s.run_id = owed;
       store.commit_sample(s, ++cursor);
     }
-    store.set_state(owed, daemon::RunState::completed, "");
+    ASSERT_TRUE(store.transition(owed, daemon::RunTransition::complete, "").applied);
   }
   rig.restart_goniod();
   const auto events = stream_until(rig, owed, "fit", "done");

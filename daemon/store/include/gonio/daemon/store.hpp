@@ -1,15 +1,22 @@
 // The sample store: SQLite in WAL mode, schema versioned with user_version and migrated forward.
 // Every sample commits in one transaction with its run's cursor, so a restart resumes at the first
 // missing point with nothing lost and nothing stored twice. Raw signals are kept: BSDF can always
-// be recomputed. Every statement is prepared; no SQL is built from strings.
+// be recomputed. Every statement is prepared; no value is ever spliced into SQL text.
+// Writes take one read-write connection under a mutex; reads take read-only connections of
+// their own, so a long read (a page of samples for the API) never delays a sample's commit.
 #pragma once
 
+#include <cstddef>
 #include <cstdint>
+#include <functional>
+#include <initializer_list>
 #include <memory>
 #include <optional>
 #include <stdexcept>
 #include <string>
 #include <vector>
+
+#include "gonio/daemon/run_state.hpp"
 
 namespace gonio::daemon {
 
@@ -17,6 +24,8 @@ namespace gonio::daemon {
 class StoreError : public std::runtime_error {
  public:
   StoreError(const std::string& what, int sqlite_code, std::string sqlite_text);
+  struct Plain {};  // a refusal of the store's own (no SQLite failure): `what` is the whole message
+  StoreError(Plain, const std::string& what, int sqlite_code);
   int sqlite_code() const { return code_; }
   const std::string& sqlite_text() const { return text_; }
   // Disk full, I/O errors and busy locks may pass (free space, retry); constraint errors do not.
@@ -28,10 +37,25 @@ class StoreError : public std::runtime_error {
   std::string text_;
 };
 
-enum class RunState { queued, running, paused, suspended, completed, aborted, failed };
-const char* to_string(RunState state);
-std::optional<RunState> run_state_from_string(const std::string& name);
-bool is_terminal(RunState state);
+// A sample refused because its run is not `running` (aborted, paused, ... meanwhile): nothing of
+// it was stored. Not retryable: the run's state, not the database, is in the way.
+class RunNotRunning : public StoreError {
+ public:
+  RunNotRunning(std::int64_t run_id, std::int64_t point_index, RunState found);
+  std::int64_t run_id() const { return run_id_; }
+  RunState found() const { return found_; }
+
+ private:
+  std::int64_t run_id_;
+  RunState found_;
+};
+
+// The outcome of Store::transition.
+struct TransitionResult {
+  bool applied = false;
+  RunState found = RunState::queued;  // the state before the attempt (the refusal names it)
+  std::int64_t event_id = 0;          // of `event` when applied and given
+};
 
 struct PlannedPoint {
   std::int64_t index = 0;        // order of measurement
@@ -53,16 +77,22 @@ struct NewRun {
   std::vector<PlannedPoint> points;
 };
 
-struct RunRecord {
+// A run as lists show it: everything but the texts (plan, rig snapshot, sample metadata), which
+// only RunRecord carries. Counts are stored with the run, so a list reads no sample or point.
+struct RunSummary {
   std::int64_t id = 0;
   std::string created_at, updated_at;  // ISO 8601 UTC
   RunState state = RunState::queued;
   std::string reason;                  // why paused, suspended, failed
-  std::string plan_name, plan_toml, rig_toml, sample_json, software_version;
+  std::string plan_name, software_version;
   double estimated_rig_time = 0;
   std::int64_t cursor = 0;             // first point index not yet measured
-  std::int64_t point_count = 0;
-  std::int64_t sample_count = 0;
+  std::int64_t point_count = 0;        // planned points, masked ones included
+  std::int64_t sample_count = 0;       // stored samples: equals the cursor (one row per point, in order)
+};
+
+struct RunRecord : RunSummary {
+  std::string plan_toml, rig_toml, sample_json;
 };
 
 // Quality flags of a sample (bit field, stored as an integer).
@@ -132,34 +162,68 @@ struct FitRecord {
   std::string result_json;
 };
 
+// Options in: the read connections' cap. validate() is empty when they are usable.
+struct StoreOptions {
+  // Read-only connections for the const methods, opened on demand, one per concurrent reader;
+  // a reader beyond the cap waits for one to come back. 16: more than goniod's HTTP threads (8)
+  // plus its engine and fitter, so in practice no reader waits; each costs its page cache.
+  std::size_t max_readers = 16;
+  std::string validate() const;
+};
+
+// One query's plan (EXPLAIN QUERY PLAN), for the test that every per-run lookup uses an index.
+struct QueryPlan {
+  std::string name, sql, plan;  // plan: the detail lines, one per line
+};
+
+// Writes go through one read-write connection under a mutex; the const methods read through a
+// small pool of read-only connections (WAL: a reader sees the last commit and never waits for
+// the writer, nor the writer for it). Every method may be called from any thread.
 class Store {
  public:
-  static constexpr int kSchemaVersion = 2;
+  static constexpr int kSchemaVersion = 3;
 
   // Opens (creating if needed) and migrates forward; refuses a database from a newer version.
-  explicit Store(const std::string& path);
+  explicit Store(const std::string& path, StoreOptions options = {});
   ~Store();
   Store(const Store&) = delete;
   Store& operator=(const Store&) = delete;
 
   int schema_version() const;
 
-  std::int64_t create_run(const NewRun& run);  // run and its planned points, one transaction
+  std::int64_t create_run(const NewRun& run);  // run and its planned points, one transaction, queued
   std::optional<RunRecord> run(std::int64_t id) const;
-  std::vector<RunRecord> runs() const;
+  // Runs with id > after_id, by id, at most `limit`.
+  std::vector<RunSummary> runs(std::int64_t after_id, std::size_t limit) const;
+  // Every run in one of `states`, by id (the scheduler's question; an index on the state).
+  std::vector<RunSummary> runs_in_states(std::initializer_list<RunState> states) const;
   std::vector<PlannedPoint> planned_points(std::int64_t run_id) const;
-  // With `event`, the state and the event announcing it commit together (a reader that sees the
-  // new state sees its event too); the event's id is returned, else 0.
-  std::int64_t set_state(std::int64_t run_id, RunState state, const std::string& reason,
-                         const EventRecord* event = nullptr);
+  // The planned points first_index <= index <= last_index (a page of samples' geometry).
+  std::vector<PlannedPoint> planned_points(std::int64_t run_id, std::int64_t first_index,
+                                           std::int64_t last_index) const;
 
-  // Stores a sample and advances the run's cursor past it, atomically. A second sample for the
-  // same point throws StoreError with duplicate() true and changes nothing.
-  // With `event`, the event is appended in the same transaction (one disk sync per point) and
-  // its id returned; else 0.
+  // One compare-and-set: UPDATE runs SET state = to, reason = ? WHERE id = ? AND state IN (from...);
+  // when applied and `event` is given, the event is appended in the same transaction (a reader
+  // that sees the new state sees its event too). Not applied: nothing written, `found` says why.
+  // Throws StoreError on a SQLite failure and for a missing run.
+  TransitionResult transition(std::int64_t run_id, RunTransition t, const std::string& reason,
+                              const EventRecord* event = nullptr);
+
+  // Stores a sample and advances the run's cursor past it, atomically, while the run is
+  // `running`: otherwise nothing is stored and RunNotRunning (carrying the state found) is
+  // thrown. A second sample for the same point throws StoreError with duplicate() true and
+  // changes nothing. With `event`, the event is appended in the same transaction (one disk sync
+  // per point) and its id returned; else 0.
   std::int64_t commit_sample(const SampleRecord& sample, std::int64_t next_cursor,
                              const EventRecord* event = nullptr);
-  std::vector<SampleRecord> samples(std::int64_t run_id) const;
+  std::vector<SampleRecord> samples(std::int64_t run_id) const;  // every one, by point
+  // Samples with point index > after_point (-1: from the first), by point, at most `limit`.
+  std::vector<SampleRecord> samples(std::int64_t run_id, std::int64_t after_point, std::size_t limit) const;
+  // The same page, each sample handed to `visit` while its read transaction is open (no copy of
+  // the page). The read holds one read connection, never the writer's lock: commits go on
+  // meanwhile (the read sees the database as it was when it began).
+  void visit_samples(std::int64_t run_id, std::int64_t after_point, std::size_t limit,
+                     const std::function<void(const SampleRecord&)>& visit) const;
 
   std::int64_t add_reference(const ReferenceRecord& reference);
   std::vector<ReferenceRecord> references(std::int64_t run_id) const;
@@ -168,9 +232,18 @@ class Store {
   // The run's events after `after_id`, in order; of one kind only when `kind` is not empty.
   std::vector<EventRecord> events(std::int64_t run_id, std::int64_t after_id = 0,
                                   const std::string& kind = "") const;
+  // A page of them: at most `limit`.
+  std::vector<EventRecord> events(std::int64_t run_id, std::int64_t after_id, std::size_t limit) const;
+  // Every run's events (and those of no run) after `after_id`, in id order, at most `limit`: the
+  // live stream's catch-up.
+  std::vector<EventRecord> events_after(std::int64_t after_id, std::size_t limit) const;
 
   std::int64_t add_fit(const FitRecord& fit);
   std::vector<FitRecord> fits(std::int64_t run_id) const;
+
+  // The plans of the per-run queries above, as SQLite would run them now.
+  std::vector<QueryPlan> query_plans() const;
+  std::size_t reader_connections() const;  // read connections opened so far (at most max_readers)
 
  private:
   struct Impl;

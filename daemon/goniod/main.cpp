@@ -22,6 +22,7 @@
 #include "api.hpp"
 #include "engine.hpp"
 #include "fitter.hpp"
+#include "gonio/daemon/database_lock.hpp"
 #include "gonio/daemon/store.hpp"
 #include "gonio/protocol/rig.hpp"
 #include "gonio/protocol/version.hpp"
@@ -168,6 +169,7 @@ int main(int argc, char** argv) {
   }
 
   try {
+    gonio::daemon::DatabaseLock db_lock(db_path);  // one goniod per database; before the store opens it
     gonio::daemon::Store store(db_path);
     gonio::goniod::Hardware hardware(rig, [](gonio::drivers::LogLevel level, const std::string& m) {
       switch (level) {

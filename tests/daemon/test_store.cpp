@@ -1,6 +1,7 @@
 // The store: schema migrations, the run state machine (every cell of its table, the abort that
 // races a start), one transaction per sample and cursor, no duplicates, durability under kill -9
-// of the writing process, pages, indexes, and read connections that never delay a commit.
+// of the writing process, pages, indexes, read connections that never delay a commit, and the
+// lock that keeps a second goniod off a database.
 #include <gtest/gtest.h>
 #include <signal.h>
 #include <sqlite3.h>
@@ -20,6 +21,7 @@
 #include <sstream>
 #include <thread>
 
+#include "gonio/daemon/database_lock.hpp"
 #include "gonio/daemon/store.hpp"
 
 namespace gd = gonio::daemon;
@@ -862,4 +864,67 @@ TEST_F(StoreTest, ReadConnectionsAreReusedAndCapped) {
   EXPECT_NE(none.validate().find("max_readers"), std::string::npos);
   EXPECT_THROW(gd::Store((dir_ / "other.db").string(), none), gd::StoreError);
   EXPECT_THROW(gd::Store(":memory:"), gd::StoreError);  // the readers could not see it
+}
+
+// ---- One goniod per database ----
+
+TEST_F(StoreTest, ASecondLockOnOneDatabaseIsRefusedNamingTheHolder) {
+  { gd::Store store(path_); }  // the database exists, as it does when a second goniod starts
+  std::optional<gd::DatabaseLock> first(std::in_place, path_);
+  EXPECT_TRUE(fs::exists(path_ + "-lock"));
+  // However the database is spelled: "./", another folder's "..", a symbolic link.
+  fs::create_directories(dir_ / "sub");
+  fs::create_symlink(path_, dir_ / "link.db");
+  for (const std::string& other : {(dir_ / "." / "gonio.db").string(), (dir_ / "sub" / ".." / "gonio.db").string(),
+                                   (dir_ / "link.db").string()}) {
+    SCOPED_TRACE(other);
+    try {
+      gd::DatabaseLock second(other);
+      ADD_FAILURE() << "a second lock was taken";
+    } catch (const gd::DatabaseLocked& e) {
+      const std::string what = e.what();
+      EXPECT_NE(what.find("in use by another goniod"), std::string::npos) << what;
+      EXPECT_NE(what.find("pid " + std::to_string(::getpid()) + " on host "), std::string::npos) << what;
+      EXPECT_NE(what.find(" since 20"), std::string::npos) << what;  // when it started
+      EXPECT_NE(what.find("stop that goniod first, or start this one with another --db"), std::string::npos) << what;
+      EXPECT_EQ(e.holder().rfind("pid ", 0), 0u) << e.holder();
+    }
+  }
+  first.reset();
+  EXPECT_NO_THROW(gd::DatabaseLock again(path_));  // released with its holder
+  EXPECT_THROW(gd::DatabaseLock((dir_ / "missing-dir" / "x.db").string()), std::runtime_error);
+}
+
+// The kernel drops the lock of a process killed with SIGKILL: no stale lock, no clean-up needed.
+TEST_F(StoreTest, KillNineOfTheHolderReleasesTheLock) {
+  int ready[2];
+  ASSERT_EQ(::pipe(ready), 0);
+  const pid_t child = ::fork();
+  ASSERT_GE(child, 0);
+  if (child == 0) {
+    ::close(ready[0]);
+    try {
+      gd::DatabaseLock lock(path_);
+      char byte = 1;
+      if (::write(ready[1], &byte, 1) != 1) ::_exit(3);
+      for (;;) ::pause();  // until killed
+    } catch (...) {
+      ::_exit(4);
+    }
+  }
+  ::close(ready[1]);
+  char byte = 0;
+  ASSERT_EQ(::read(ready[0], &byte, 1), 1);  // the child holds the lock
+  ::close(ready[0]);
+  try {
+    gd::DatabaseLock mine(path_);
+    ADD_FAILURE() << "took the lock a live process holds";
+  } catch (const gd::DatabaseLocked& e) {
+    EXPECT_NE(std::string(e.what()).find("pid " + std::to_string(child) + " "), std::string::npos) << e.what();
+  }
+  ::kill(child, SIGKILL);
+  int status = 0;
+  ASSERT_EQ(::waitpid(child, &status, 0), child);
+  EXPECT_TRUE(WIFSIGNALED(status));
+  EXPECT_NO_THROW(gd::DatabaseLock mine(path_));
 }

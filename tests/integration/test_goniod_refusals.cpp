@@ -2,7 +2,9 @@
 // a bad rig file makes goniod exit 2 with file:line before it connects to anything; a bad plan is
 // answered 400/422 naming the offending keys or points. The simulator's command log stays empty.
 #include <gtest/gtest.h>
+#include <sys/stat.h>
 
+#include <cstdio>
 #include <regex>
 
 #include "e2e.hpp"
@@ -123,6 +125,61 @@ TEST(GoniodRefusals, PointsOutsideASoftLimitAreNamed) {
   EXPECT_NE(message.find("limit"), std::string::npos) << message;
   std::printf("narrow detector limits -> %d %s\n", status, message.substr(0, 300).c_str());
   EXPECT_EQ(move_count(rig), 0);
+}
+
+}  // namespace
+}  // namespace gonio::test
+
+namespace gonio::test {
+namespace {
+
+// The database and its log: sizes and modification times, to show another process wrote nothing
+// (not the -shm index, which the first goniod's own reads touch).
+std::string db_files_state(const SimulatedRig& rig) {
+  std::string out;
+  for (const std::string suffix : {"", "-wal"}) {
+    struct stat st {};
+    const std::string path = rig.db_file() + suffix;
+    if (::stat(path.c_str(), &st) != 0) continue;
+    out += path + " " + std::to_string(st.st_size) + " " + std::to_string(st.st_mtim.tv_sec) + "." +
+           std::to_string(st.st_mtim.tv_nsec) + "\n";
+  }
+  return out;
+}
+
+// A second goniod on the same --db is refused at start, naming the first (pid, since when) and
+// what to do; it writes nothing and connects to nothing, and the first keeps serving. After a
+// kill -9 of the first, no stale lock remains: the next goniod starts.
+TEST(GoniodRefusals, ASecondGoniodOnOneDatabaseIsRefusedNamingTheFirst) {
+  SimulatedRig rig;
+  ASSERT_EQ(rig.get("/v1/status").first, 200);
+  const std::string before = db_files_state(rig);
+  ASSERT_FALSE(before.empty());
+  const std::string log = rig.dir() + "/second-goniod.log";
+  write_text_file(log, "");
+  ChildProcess second({goniod_binary(), "--rig", rig.rig_file(), "--db", rig.db_file(), "--listen", "127.0.0.1:0",
+                       "--token-file", rig.token_file()},
+                      log);
+  EXPECT_FALSE(second.wait_for_line("{", 10000).has_value()) << "the second goniod served";
+  second.wait(10000);
+  const std::string err = read_text_file(log);
+  EXPECT_NE(second.exit_code(), 0) << err;
+  EXPECT_NE(err.find("is in use by another goniod (pid " + std::to_string(rig.goniod_pid()) + " on host "),
+            std::string::npos)
+      << err;
+  EXPECT_NE(err.find(" since 20"), std::string::npos) << err;
+  EXPECT_NE(err.find("stop that goniod first, or start this one with another --db"), std::string::npos) << err;
+  std::printf("second goniod -> exit %d: %s", second.exit_code(), err.c_str());
+  EXPECT_EQ(db_files_state(rig), before) << "the refused goniod wrote to the database";
+  EXPECT_TRUE(rig.goniod_running());
+  auto [status, body] = rig.get("/v1/status");
+  EXPECT_EQ(status, 200) << body.dump();
+
+  rig.kill_goniod();  // SIGKILL: the kernel drops its lock
+  rig.restart_goniod();
+  EXPECT_EQ(rig.get("/v1/status").first, 200);
+  const auto final_line = rig.stop();
+  EXPECT_EQ(final_line.at("modbus").at("connections").get<int>(), 0) << final_line.dump();
 }
 
 }  // namespace

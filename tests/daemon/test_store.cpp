@@ -540,8 +540,10 @@ TEST_F(StoreTest, ASampleIsRefusedAfterAnAbortOrAPause) {
 
 // The race of issue 12 (46 of 100 runs aborted right after submission were measured and ended
 // `completed`): one thread starts a run, commits its points and completes it; another aborts it,
-// both released at once. Whoever wins, no sample is stored after the abort (their events' ids
-// are the store's commit order) and no aborted run ends completed.
+// both released at once. The first thread goes on regardless of refusals (it commits and
+// completes whatever the start said, as a careless engine would): the store alone must keep
+// order. Whoever wins, no sample is stored after the abort (their events' ids are the store's
+// commit order) and no aborted run ends completed.
 TEST_F(StoreTest, AnAbortRacingTheStartIsNeverOverwritten) {
   gd::Store store(path_);
   constexpr int kRounds = 60, kPoints = 5;
@@ -557,15 +559,17 @@ TEST_F(StoreTest, AnAbortRacingTheStartIsNeverOverwritten) {
       go.arrive_and_wait();
       try {
         started = store.transition(id, RunTransition::start, "").applied;
-        if (!started) return;
         for (int k = 0; k < kPoints; ++k) {
           const gd::EventRecord e{0, id, "", "point", "point " + std::to_string(k), "{}"};
-          store.commit_sample(sample(id, k), k + 1, &e);
-          ++stored;
+          try {
+            store.commit_sample(sample(id, k), k + 1, &e);
+            ++stored;
+          } catch (const gd::RunNotRunning& refused) {
+            if (refused.found() != RunState::aborted) worker_error = refused.what();
+            break;
+          }
         }
         completed = store.transition(id, RunTransition::complete, "").applied;
-      } catch (const gd::RunNotRunning& e) {
-        if (e.found() != RunState::aborted) worker_error = e.what();
       } catch (const std::exception& e) {
         worker_error = e.what();
       }
@@ -833,7 +837,8 @@ TEST_F(StoreTest, ReadConnectionsAreReusedAndCapped) {
   store.transition(id, RunTransition::start, "");
   for (int k = 0; k < 3; ++k) store.commit_sample(sample(id, k), k + 1);
   for (int k = 0; k < 10; ++k) ASSERT_TRUE(store.run(id).has_value());
-  EXPECT_EQ(store.reader_connections(), 1u);  // sequential reads share one
+  EXPECT_EQ(store.reader_stats().opened, 1u);  // sequential reads share one
+  EXPECT_EQ(store.reader_stats().in_use, 0u);
 
   std::latch inside(2), release_first(1), release_second(1);
   auto hold = [&](std::latch& release) {
@@ -844,20 +849,30 @@ TEST_F(StoreTest, ReadConnectionsAreReusedAndCapped) {
   };
   std::thread a(hold, std::ref(release_first)), b(hold, std::ref(release_second));
   inside.wait();
-  EXPECT_EQ(store.reader_connections(), 2u);
+  EXPECT_EQ(store.reader_stats().opened, 2u);
+  EXPECT_EQ(store.reader_stats().in_use, 2u);
   std::atomic<bool> third_done{false};
   std::thread c([&] {
     EXPECT_EQ(store.samples(id).size(), 3u);
     third_done = true;
   });
+  // Until the third reader waits (or, with no cap, has read on a connection of its own).
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(20);
+  while (!third_done && store.reader_stats().waiting == 0 && std::chrono::steady_clock::now() < deadline)
+    std::this_thread::yield();
+  EXPECT_FALSE(third_done) << "a third reader did not wait at the cap";
+  EXPECT_EQ(store.reader_stats().waiting, 1u);
+  EXPECT_EQ(store.reader_stats().opened, 2u);
   release_first.count_down();  // the third reader gets the first one's connection
   c.join();
   EXPECT_TRUE(third_done);
-  EXPECT_EQ(store.reader_connections(), 2u);
+  EXPECT_EQ(store.reader_stats().opened, 2u);
+  EXPECT_EQ(store.reader_stats().waiting, 0u);
   release_second.count_down();
   a.join();
   b.join();
-  EXPECT_EQ(store.reader_connections(), 2u);
+  EXPECT_EQ(store.reader_stats().opened, 2u);
+  EXPECT_EQ(store.reader_stats().in_use, 0u);
 
   gd::StoreOptions none;
   none.max_readers = 0;

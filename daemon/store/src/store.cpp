@@ -372,7 +372,9 @@ class ReaderPool {
 
   Lease lease() {
     std::unique_lock lock(mutex_);
+    ++waiting_;
     returned_.wait(lock, [&] { return !idle_.empty() || opened_ < cap_; });
+    --waiting_;
     if (!idle_.empty()) {
       auto c = std::move(idle_.back());
       idle_.pop_back();
@@ -393,9 +395,9 @@ class ReaderPool {
     return Lease(*this, std::move(c));
   }
 
-  std::size_t opened() const {
+  ReaderStats stats() const {
     std::lock_guard lock(mutex_);
-    return opened_;
+    return {opened_, opened_ - idle_.size(), waiting_};
   }
 
  private:
@@ -413,6 +415,7 @@ class ReaderPool {
   std::condition_variable returned_;
   std::vector<std::unique_ptr<Connection>> idle_;
   std::size_t opened_ = 0;
+  std::size_t waiting_ = 0;  // readers blocked in lease() (one that need not wait never shows: the lock is held)
 };
 
 }  // namespace
@@ -771,7 +774,7 @@ std::vector<QueryPlan> Store::query_plans() const {
   return out;
 }
 
-std::size_t Store::reader_connections() const { return impl_->readers.opened(); }
+ReaderStats Store::reader_stats() const { return impl_->readers.stats(); }
 
 std::string utc_timestamp() {
   const auto now = std::chrono::system_clock::now();

@@ -171,6 +171,13 @@ struct StoreOptions {
   std::string validate() const;
 };
 
+// The read connections now.
+struct ReaderStats {
+  std::size_t opened = 0;   // opened so far, at most max_readers; kept open for the next reader
+  std::size_t in_use = 0;   // leased to a read under way
+  std::size_t waiting = 0;  // reads waiting for one (every connection in use, the cap reached)
+};
+
 // One query's plan (EXPLAIN QUERY PLAN), for the test that every per-run lookup uses an index.
 struct QueryPlan {
   std::string name, sql, plan;  // plan: the detail lines, one per line
@@ -243,7 +250,7 @@ class Store {
 
   // The plans of the per-run queries above, as SQLite would run them now.
   std::vector<QueryPlan> query_plans() const;
-  std::size_t reader_connections() const;  // read connections opened so far (at most max_readers)
+  ReaderStats reader_stats() const;
 
  private:
   struct Impl;

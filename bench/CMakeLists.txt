@@ -25,3 +25,10 @@ if(TARGET bench_error_vs_time AND TARGET gonio_test_support)
   target_link_libraries(bench_error_vs_time PRIVATE gonio_planner gonio_store gonio_files gonio_protocol gonio_test_support)
   add_dependencies(bench_error_vs_time goniod gonio-sim)
 endif()
+# bench_store_scale (issue 12, scripts/perf.sh's second table): a big database built by bulk
+# inserts, then goniod + gonio-sim on it through the test harness, timed over HTTP.
+if(TARGET bench_store_scale AND TARGET gonio_test_support)
+  target_link_libraries(bench_store_scale PRIVATE gonio_store gonio_test_support SQLite::SQLite3 PkgConfig::HTTPLIB)
+  add_dependencies(bench_store_scale goniod gonio-sim)
+  target_compile_definitions(bench_store_scale PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+endif()

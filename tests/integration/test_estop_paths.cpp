@@ -149,7 +149,7 @@ TEST(EstopPaths, AFailingLinkDelaysNeitherTheOtherAxisNorTheAnswer) {
   EXPECT_LT((a.stop_rig.at("detector") - a.request_rig) / a.time_scale, 0.5 * timing_slowdown());
   EXPECT_EQ(a.status, 502) << a.reply.dump();
   EXPECT_FALSE(a.reply.value("confirmed", true)) << a.reply.dump();
-  EXPECT_LT(a.reply_wall, 2.0 * timing_slowdown()) << "the unconfirmed stop was reported after " << a.reply_wall << " s";
+  EXPECT_LT(a.reply_wall, 0.5 * timing_slowdown()) << "the unconfirmed stop was reported after " << a.reply_wall << " s";
   bool named = false;
   for (const auto& axis : a.reply.value("axes", json::array())) {
     if (axis.value("axis", "") == "sample") {

@@ -14,19 +14,11 @@
 #include "gonio/analysis/geometry.hpp"
 #include "gonio/analysis/reduction.hpp"
 #include "gonio/protocol/rig.hpp"
+#include "acquisition_options.hpp"
 #include "hardware.hpp"
 #include "run_control.hpp"
 
 namespace gonio::goniod {
-
-struct AcquisitionOptions {
-  double poll_interval = 0.01;  // rig seconds between axis polls near a leg's predicted end
-  // Rig seconds between polls while every moving axis is predicted to be mid-leg: a stall or a
-  // limit trip is seen within this; the emergency stop does not wait for a poll.
-  double supervise_interval = 0.1;
-  double move_timeout = 120.0;  // rig seconds a single move may take before it counts as stalled
-  double home_timeout = 300.0;  // rig seconds for homing every axis
-};
 
 // What goniod is doing with the rig, for GET /v1/status.
 enum class Activity { idle, connecting, homing, running, paused, suspended };

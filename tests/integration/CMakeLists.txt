@@ -32,3 +32,7 @@ endif()
 if(TARGET integration_test_api_pages)
   target_link_libraries(integration_test_api_pages PRIVATE gonio_store SQLite::SQLite3)
 endif()
+# The estop timing test reads goniod's acquisition defaults (a header without dependencies).
+if(TARGET integration_test_estop_timing)
+  target_include_directories(integration_test_estop_timing PRIVATE ${PROJECT_SOURCE_DIR}/daemon/goniod)
+endif()

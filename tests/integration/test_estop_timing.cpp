@@ -16,6 +16,7 @@
 #include <set>
 #include <thread>
 
+#include "acquisition_options.hpp"
 #include "e2e.hpp"
 
 namespace gonio::test {
@@ -30,9 +31,9 @@ TEST(EstopTiming, EveryAxisStopsWithinOnePollCycleDuringALongMove) {
   options.time_scale = 0.2;
   SimulatedRig rig(options);
   const double scale = options.time_scale;
-  // EngineOptions (daemon/goniod/engine.hpp): axes are polled every max(poll_interval, 1 ms of
-  // wall time) of rig time while they move.
-  const double poll_interval = 0.01;
+  // goniod's defaults (acquisition_options.hpp): axes are polled every max(poll_interval, 1 ms of
+  // wall time) of rig time near a leg's end; the stop waits for no poll, so one cycle is generous.
+  const double poll_interval = goniod::AcquisitionOptions{}.poll_interval;
   const double poll_cycle = std::max(poll_interval, 0.001 * scale);
 
   const std::int64_t run = submit(rig, plan_text("paper.toml"), "paper.toml");

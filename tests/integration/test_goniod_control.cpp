@@ -4,6 +4,7 @@
 #include <gtest/gtest.h>
 
 #include <chrono>
+#include <map>
 #include <thread>
 
 #include "e2e.hpp"
@@ -73,10 +74,13 @@ TEST(GoniodControl, PauseResumeAbortAndEmergencyStop) {
   EXPECT_EQ(shown.value("run_id", std::int64_t{0}), run) << shown.dump();
   EXPECT_TRUE(shown.value("estopped", false)) << shown.dump();
   EXPECT_NE(shown.value("reason", "").find("emergency stop"), std::string::npos) << shown.dump();
-  int stops = 0;
-  for (const auto& row : read_command_log(rig.command_log())) stops += row.kind == "stop";
-  // gonio-sim logs a stop only when it interrupts a move; the estop may land between moves.
-  RecordProperty("estop_stop_lines", stops);
+  // gonio-sim logs an "estop" row for every CONTROL = 5 it executes: one for each axis, exactly.
+  std::map<std::string, int> estops;
+  for (const auto& row : read_command_log(rig.command_log()))
+    if (row.kind == "estop") ++estops[row.axis];
+  const protocol::Rig config = protocol::load_rig(rig.rig_file());
+  EXPECT_EQ(estops.size(), config.axes.size());
+  for (const auto& a : config.axes) EXPECT_EQ(estops[a.name], 1) << a.name;
   const auto at_estop = samples(rig, run).size();
   auto [st_r2, r2] = rig.post(run_path(run, "resume"), nlohmann::json::object());
   ASSERT_EQ(st_r2, 202) << r2.dump();

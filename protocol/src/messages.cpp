@@ -20,6 +20,8 @@ consteval bool listed(ErrorCode c) { return std::ranges::find(kErrorCodes, c) !=
     case ErrorCode::too_large: static_assert(listed(ErrorCode::too_large)); break;
     case ErrorCode::unsupported_media_type: static_assert(listed(ErrorCode::unsupported_media_type)); break;
     case ErrorCode::plan_refused: static_assert(listed(ErrorCode::plan_refused)); break;
+    case ErrorCode::device_error: static_assert(listed(ErrorCode::device_error)); break;
+    case ErrorCode::unavailable: static_assert(listed(ErrorCode::unavailable)); break;
     case ErrorCode::internal: static_assert(listed(ErrorCode::internal)); break;
   }
 }
@@ -36,6 +38,8 @@ const char* to_string(ErrorCode code) {
     case ErrorCode::too_large: return "too_large";
     case ErrorCode::plan_refused: return "plan_refused";
     case ErrorCode::internal: return "internal";
+    case ErrorCode::device_error: return "device_error";
+    case ErrorCode::unavailable: return "unavailable";
   }
   return "internal";
 }
@@ -51,6 +55,8 @@ int http_status(ErrorCode code) {
     case ErrorCode::too_large: return 413;
     case ErrorCode::plan_refused: return 422;
     case ErrorCode::internal: return 500;
+    case ErrorCode::device_error: return 502;
+    case ErrorCode::unavailable: return 503;
   }
   return 500;
 }

@@ -15,6 +15,10 @@ endforeach()
 if(TARGET integration_test_files_e2e)
   target_link_libraries(integration_test_files_e2e PRIVATE gonio_test_file_readers gonio_files SQLite::SQLite3)
 endif()
+# The run-state test follows the live stream itself.
+if(TARGET integration_test_run_states)
+  target_link_libraries(integration_test_run_states PRIVATE PkgConfig::HTTPLIB)
+endif()
 # Additive: the API security test speaks HTTP with its own headers and reads the database read-only.
 if(TARGET integration_test_api_auth)
   target_link_libraries(integration_test_api_auth PRIVATE PkgConfig::HTTPLIB SQLite::SQLite3)
@@ -27,4 +31,8 @@ endif()
 # Additive: the pages test writes a big run into goniod's database (the store, and SQLite in bulk).
 if(TARGET integration_test_api_pages)
   target_link_libraries(integration_test_api_pages PRIVATE gonio_store SQLite::SQLite3)
+endif()
+# The estop timing test reads goniod's acquisition defaults (a header without dependencies).
+if(TARGET integration_test_estop_timing)
+  target_include_directories(integration_test_estop_timing PRIVATE ${PROJECT_SOURCE_DIR}/daemon/goniod)
 endif()

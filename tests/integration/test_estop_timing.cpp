@@ -16,6 +16,7 @@
 #include <set>
 #include <thread>
 
+#include "acquisition_options.hpp"
 #include "e2e.hpp"
 
 namespace gonio::test {
@@ -30,9 +31,9 @@ TEST(EstopTiming, EveryAxisStopsWithinOnePollCycleDuringALongMove) {
   options.time_scale = 0.2;
   SimulatedRig rig(options);
   const double scale = options.time_scale;
-  // EngineOptions (daemon/goniod/engine.hpp): axes are polled every max(poll_interval, 1 ms of
-  // wall time) of rig time while they move.
-  const double poll_interval = 0.01;
+  // goniod's defaults (acquisition_options.hpp): axes are polled every max(poll_interval, 1 ms of
+  // wall time) of rig time near a leg's end; the stop waits for no poll, so one cycle is generous.
+  const double poll_interval = goniod::AcquisitionOptions{}.poll_interval;
   const double poll_cycle = std::max(poll_interval, 0.001 * scale);
 
   const std::int64_t run = submit(rig, plan_text("paper.toml"), "paper.toml");
@@ -71,7 +72,7 @@ TEST(EstopTiming, EveryAxisStopsWithinOnePollCycleDuringALongMove) {
 
   const double sent = seconds(Clock::now());
   auto [status, body] = rig.post("/v1/estop", nlohmann::json::object());
-  ASSERT_EQ(status, 202) << body.dump();
+  ASSERT_EQ(status, 200) << body.dump();
   const double sent_rig_lower = (sent - start_upper) * scale;  // the request's rig time is at least this
   rig.wait_for_run_state(run, {"paused"}, 60);
 

@@ -722,6 +722,13 @@ std::vector<EventRecord> Store::events_after(std::int64_t after_id, std::size_t 
   return out;
 }
 
+std::int64_t Store::last_event_id() const {
+  auto c = impl_->readers.lease();
+  Statement s(*c, "SELECT COALESCE(MAX(id), 0) FROM events");
+  s.step("read the last event id");
+  return s.i64(0);
+}
+
 std::int64_t Store::add_fit(const FitRecord& f) {
   std::lock_guard lock(impl_->write_mutex);
   Statement s(impl_->writer, "INSERT INTO fits (run_id, settings_json, result_json) VALUES (?,?,?)");

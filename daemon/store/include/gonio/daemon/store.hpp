@@ -244,6 +244,8 @@ class Store {
   // Every run's events (and those of no run) after `after_id`, in id order, at most `limit`: the
   // live stream's catch-up.
   std::vector<EventRecord> events_after(std::int64_t after_id, std::size_t limit) const;
+  // The largest event id stored (0: none): where a live buffer started after a restart begins.
+  std::int64_t last_event_id() const;
 
   std::int64_t add_fit(const FitRecord& fit);
   std::vector<FitRecord> fits(std::int64_t run_id) const;

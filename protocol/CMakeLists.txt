@@ -1,5 +1,6 @@
 # The daemon's control protocol and the rig/plan file formats shared by goniod, gonio-sim and
-# gonioctl: message types, JSON codec, parsers. No sockets.
+# gonioctl: message types, JSON codec, the rig parser and the one TOML table reader the rig, plan
+# and fault-script parsers share (toml++ stays private to it). No sockets.
 file(GLOB_RECURSE GONIO_PROTOCOL_SOURCES CONFIGURE_DEPENDS src/*.cpp)
 add_library(gonio_protocol ${GONIO_PROTOCOL_SOURCES})
 target_include_directories(gonio_protocol PUBLIC include)

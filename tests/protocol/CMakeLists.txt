@@ -3,3 +3,5 @@ gonio_test(protocol_test_rig SOURCES test_rig.cpp LIBS gonio_protocol)
 target_compile_definitions(protocol_test_rig PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 # The message codec (error bodies from any server).
 gonio_test(protocol_test_messages SOURCES test_messages.cpp LIBS gonio_protocol)
+# The one TOML table reader under the rig, plan and fault-script parsers.
+gonio_test(protocol_test_toml_reader SOURCES test_toml_reader.cpp LIBS gonio_protocol)

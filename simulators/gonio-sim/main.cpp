@@ -21,6 +21,7 @@
 
 #include "gonio/protocol/rig.hpp"
 #include "gonio/sim/rig_sim.hpp"
+#include "gonio/sim/sim_config.hpp"
 
 namespace {
 
@@ -73,7 +74,7 @@ int main(int argc, char** argv) {
   }
 
   gonio::sim::RigSimOptions options;
-  if (*model_option) options.model = gonio::protocol::sample_model_from_string(model_name);
+  if (*model_option) options.model = gonio::sim::sample_model_from_string(model_name);
   if (*alpha_option) options.alpha = alpha;
   if (*eta_option) options.eta = eta;
   if (*lit_option) options.lit_from = gonio::protocol::lit_from_from_string(lit_from_name);
@@ -84,7 +85,10 @@ int main(int argc, char** argv) {
 
   gonio::protocol::Rig rig;
   try {
-    rig = gonio::protocol::load_rig(rig_path);
+    // One read of the file for both: what goniod reads, then gonio-sim's own [simulator].
+    const std::string rig_text = gonio::protocol::read_toml_file(rig_path, "rig file");
+    rig = gonio::protocol::parse_rig(rig_text, rig_path);
+    options.simulator = gonio::sim::parse_simulator_config(rig_text, rig_path);
     // Checked here so a bad script is a usage error, not a failure to serve.
     if (!faults_path.empty()) (void)gonio::sim::FaultScript::load(faults_path, seed);
   } catch (const std::exception& e) {
@@ -121,7 +125,9 @@ int main(int argc, char** argv) {
 
   if (!write_rig_path.empty()) {
     std::ofstream out(write_rig_path, std::ios::trunc);
-    out << gonio::protocol::to_toml(sim->served_rig());
+    // to_toml writes what goniod reads; the [simulator] table follows, so a gonio-sim restarted
+    // on this file (the tests' restart_sim) plays the same rig.
+    out << gonio::protocol::to_toml(sim->served_rig()) << "\n" << gonio::sim::to_toml(sim->simulator());
     if (!out.flush()) {
       std::cerr << "gonio-sim: cannot write " << write_rig_path << " (check the folder and permissions)\n";
       sim->stop();

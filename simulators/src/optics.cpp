@@ -19,11 +19,11 @@ bool same(const analysis::AxisAngles& a, const analysis::AxisAngles& b) {
 
 }  // namespace
 
-analysis::Distribution to_distribution(protocol::SampleModel model) {
+analysis::Distribution to_distribution(SampleModel model) {
   switch (model) {
-    case protocol::SampleModel::beckmann: return analysis::Distribution::beckmann;
-    case protocol::SampleModel::phong: return analysis::Distribution::phong;
-    case protocol::SampleModel::ggx: break;
+    case SampleModel::beckmann: return analysis::Distribution::beckmann;
+    case SampleModel::phong: return analysis::Distribution::phong;
+    case SampleModel::ggx: break;
   }
   return analysis::Distribution::ggx;
 }
@@ -42,8 +42,8 @@ std::string OpticsConfig::validate() const {
   return "";
 }
 
-OpticsConfig optics_from_rig(const protocol::Rig& rig, protocol::SampleModel model, double alpha,
-                             double eta, double extra_drift_per_hour) {
+OpticsConfig optics_from_rig(const protocol::Rig& rig, const SimulatorConfig& simulator, SampleModel model,
+                             double alpha, double eta, double extra_drift_per_hour) {
   OpticsConfig config;
   config.kinematics = rig.kinematics == protocol::Kinematics::out_of_plane
                           ? analysis::Kinematics::out_of_plane
@@ -65,8 +65,8 @@ OpticsConfig optics_from_rig(const protocol::Rig& rig, protocol::SampleModel mod
   config.detector_half_angle =
       analysis::half_angle(rig.aperture.detector_radius, rig.aperture.detector_distance);
   config.source_half_angle = rig.aperture.source_divergence;
-  config.source_power = rig.simulator.source_power;
-  config.drift_per_hour = rig.simulator.source_drift + extra_drift_per_hour;
+  config.source_power = simulator.source_power;
+  config.drift_per_hour = simulator.source_drift + extra_drift_per_hour;
   return config;
 }
 

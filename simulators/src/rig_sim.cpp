@@ -13,7 +13,7 @@ namespace {
 
 constexpr double kDegree = std::numbers::pi / 180.0;
 
-SimAxisConfig axis_config(const protocol::AxisConfig& axis, const protocol::SimulatorConfig& sim,
+SimAxisConfig axis_config(const protocol::AxisConfig& axis, const SimulatorConfig& sim,
                           std::uint64_t seed) {
   SimAxisConfig config;
   config.name = axis.name;
@@ -35,7 +35,7 @@ SimAxisConfig axis_config(const protocol::AxisConfig& axis, const protocol::Simu
 }
 
 SimDetectorConfig instrument_config(const protocol::DetectorConfig& detector,
-                                    const protocol::SimulatorConfig& sim, const char* serial) {
+                                    const SimulatorConfig& sim, const char* serial) {
   SimDetectorConfig config;
   const std::string identity = detector.identity.empty() ? "GONIO,PD-300" : detector.identity;
   config.identity = identity + "," + serial + ",0.1";
@@ -67,10 +67,11 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
     : rig_(std::move(rig)), options_(std::move(options)), clock_(options_.time_scale) {
   if (!(options_.time_scale > 0)) throw std::invalid_argument("time scale must be positive");
   served_ = rig_;
-  model_ = options_.model.value_or(rig_.simulator.model);
-  alpha_ = options_.alpha.value_or(rig_.simulator.alpha);
-  lit_from_ = options_.lit_from.value_or(rig_.simulator.lit_from.value_or(rig_.sample.lit_from));
-  const double eta = options_.eta.value_or(rig_.simulator.eta.value_or(rig_.sample.index));
+  const SimulatorConfig& sim = options_.simulator;
+  model_ = options_.model.value_or(sim.model);
+  alpha_ = options_.alpha.value_or(sim.alpha);
+  lit_from_ = options_.lit_from.value_or(sim.lit_from.value_or(rig_.sample.lit_from));
+  const double eta = options_.eta.value_or(sim.eta.value_or(rig_.sample.index));
 
   if (!options_.faults_path.empty()) faults_ = FaultScript::load(options_.faults_path, options_.seed);
   log_ = options_.command_log_path.empty() ? std::make_unique<CommandLog>()
@@ -82,7 +83,7 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
   std::map<std::string, std::string> rtu_lines;  // device -> axis name
   for (std::size_t i = 0; i < rig_.axes.size(); ++i) {
     const protocol::AxisConfig& axis = rig_.axes[i];
-    axes_.push_back(std::make_unique<SimAxis>(axis_config(axis, rig_.simulator, options_.seed * 1000 + i + 1),
+    axes_.push_back(std::make_unique<SimAxis>(axis_config(axis, sim, options_.seed * 1000 + i + 1),
                                               clock_, log_.get(), &faults_));
     if (axis.driver == protocol::AxisDriver::modbus_tcp) {
       if (!tcp_groups.count(axis.endpoint)) tcp_order.push_back(axis.endpoint);
@@ -94,7 +95,7 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
     }
   }
   ModbusServerOptions modbus_options;
-  modbus_options.rtu_baud = rig_.simulator.rtu_baud;
+  modbus_options.rtu_baud = sim.rtu_baud;
   modbus_ = std::make_unique<ModbusServer>(clock_, &faults_, modbus_options);
   modbus_tcp_ = nlohmann::json::array();
   modbus_rtu_ = nlohmann::json::array();
@@ -122,19 +123,19 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
   // Ground truth and the instruments that read it.
   optics_ = std::make_unique<Optics>(
       [&] {
-        OpticsConfig config = optics_from_rig(rig_, model_, alpha_, eta, faults_.source_drift_rate());
+        OpticsConfig config = optics_from_rig(rig_, sim, model_, alpha_, eta, faults_.source_drift_rate());
         config.tolerance = options_.aperture_tolerance;
         return config;
       }());
   detector_ = std::make_unique<SimDetector>(
-      instrument_config(rig_.detector, rig_.simulator, "SIM0001"), clock_, faults_,
+      instrument_config(rig_.detector, sim, "SIM0001"), clock_, faults_,
       [this] { return true_current(); }, nullptr, options_.seed * 7919 + 1);
   detector_io_ = start_instrument(*detector_, rig_.detector);
   served_.detector.endpoint = served_endpoint(rig_.detector, detector_io_);
   if (rig_.monitor) {
     const double ratio = rig_.monitor->ratio;
     monitor_ = std::make_unique<SimDetector>(
-        instrument_config(rig_.monitor->instrument, rig_.simulator, "MON0001"), clock_, monitor_faults_,
+        instrument_config(rig_.monitor->instrument, sim, "MON0001"), clock_, monitor_faults_,
         [this, ratio] { return ratio * optics_->source_power(clock_.now()); }, nullptr,
         options_.seed * 7919 + 2);
     monitor_io_ = start_instrument(*monitor_, rig_.monitor->instrument);
@@ -219,7 +220,7 @@ nlohmann::json RigSim::ready_json() const {
   if (monitor_)
     j["monitor"] = {{"tcp", monitor_io_.tcp_endpoint}, {"pty", monitor_io_.pty_path},
                     {"identity", monitor_->config().identity}, {"ratio", rig_.monitor->ratio}};
-  j["sample"] = {{"model", protocol::to_string(model_)}, {"alpha", alpha_}, {"eta", eta()},
+  j["sample"] = {{"model", to_string(model_)}, {"alpha", alpha_}, {"eta", eta()},
                  {"lit_from", protocol::to_string(lit_from_)}};
   j["source_power"] = optics_->config().source_power;
   j["time_scale"] = clock_.time_scale();

@@ -140,11 +140,6 @@ TEST(RigFile, ExampleParsesWithItsValuesInSI) {
   EXPECT_TRUE(rig.sample.isotropic);
   EXPECT_EQ(rig.storage.path, "gonio.db");
   EXPECT_EQ(rig.api.listen, "127.0.0.1:8750");
-  EXPECT_DOUBLE_EQ(rig.simulator.source_power, 1e-3);
-  EXPECT_DOUBLE_EQ(rig.simulator.encoder_noise, 0.0005 * kDeg);
-  EXPECT_EQ(rig.simulator.rtu_baud, 115200);
-  EXPECT_EQ(rig.simulator.model, gp::SampleModel::ggx);
-  EXPECT_FALSE(rig.simulator.eta.has_value());
 }
 
 TEST(RigFile, RoundTripsThroughToToml) {
@@ -181,7 +176,6 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
   EXPECT_EQ(rig.axes[2].baud, 57600);
   EXPECT_EQ(rig.forbidden[0].kind, gp::ForbiddenKind::arm_collision);
   EXPECT_DOUBLE_EQ(rig.forbidden[0].offset, 180.0 * kDeg);
-  EXPECT_EQ(rig.simulator.lit_from, gp::LitFrom::glass);
   EXPECT_EQ(rig.detector.baud, 9600);
   ASSERT_TRUE(rig.monitor.has_value());
   EXPECT_DOUBLE_EQ(rig.monitor->ratio, 0.01);
@@ -206,6 +200,17 @@ TEST(RigFile, MissingFileIsARigError) {
   } catch (const gp::RigError& error) {
     EXPECT_NE(std::string(error.what()).find("is a folder"), std::string::npos) << error.what();
   }
+}
+
+// [simulator] is gonio-sim's (sim_config.hpp): goniod neither reads nor checks it, and the
+// rig goniod stores with every run has none.
+TEST(RigFile, TheSimulatorTableIsAcceptedUnreadAndNotWritten) {
+  const std::string text = replaced(example_text(), "source_power = 1.0e-3", "source_power = -1.0\nnot_a_key = 3");
+  const gp::Rig rig = gp::parse_rig(text, "with-sim.toml");
+  EXPECT_EQ(gp::to_json(rig), gp::to_json(gp::load_rig(example_path())));
+  const std::string written = gp::to_toml(rig);
+  EXPECT_EQ(written.find("[simulator]"), std::string::npos) << written;
+  EXPECT_EQ(written.find("source_power"), std::string::npos) << written;
 }
 
 // Each bad file: the place (line) and the words of the message.

@@ -188,6 +188,9 @@ TEST(GonioSimProcess, ServesTheRigAndStopsCleanlyOnSigterm) {
   EXPECT_EQ(served.axes[1].endpoint, modbus_endpoint);
   EXPECT_EQ(served.detector.endpoint, detector_endpoint);
   EXPECT_DOUBLE_EQ(served.axes[1].speed, gonio::protocol::load_rig(rig_path).axes[1].speed);
+  // to_toml has no [simulator]: gonio-sim writes its own table after it, the one it read.
+  EXPECT_EQ(gonio::sim::load_simulator_config(dir + "/served.toml"), gonio::sim::load_simulator_config(rig_path));
+  EXPECT_NE(read_file(dir + "/served.toml").find("\n[simulator]\n"), std::string::npos);
 
   // Raw libmodbus: identity of unit 2, then a move of the detector arm to 180 deg.
   const auto at = gonio::protocol::split_host_port(modbus_endpoint);
@@ -228,10 +231,12 @@ TEST(GonioSimProcess, ServesTheRigAndStopsCleanlyOnSigterm) {
   const std::string reading = detector.query("READ?");
   const double value = std::stod(reading.substr(0, reading.find(',')));
   const auto rig = gonio::protocol::load_rig(rig_path);
-  const gonio::sim::Optics truth(gonio::sim::optics_from_rig(rig, gonio::protocol::SampleModel::ggx, 0.394, 1.51));
+  const auto simulator = gonio::sim::load_simulator_config(rig_path);
+  const gonio::sim::Optics truth(
+      gonio::sim::optics_from_rig(rig, simulator, gonio::sim::SampleModel::ggx, 0.394, 1.51));
   gonio::analysis::AxisAngles pose;
   pose.detector = gonio::analysis::kPi;
-  const double expected = truth.photocurrent(pose, 0.0) + rig.simulator.dark_current;
+  const double expected = truth.photocurrent(pose, 0.0) + simulator.dark_current;
   // Flicker 0.2 % rms dominates the noise at 3.9 uA: 1.5 % is over 7 sigma.
   EXPECT_NEAR(value / expected, 1.0, 0.015) << reading;
 
@@ -274,6 +279,11 @@ TEST_P(GonioSimBadArguments, ExitWithStatusTwoAndSayWhy) {
   std::string text = read_file(good);
   text.replace(text.find("speed = 30.0"), 12, "sped = 30.0");
   std::ofstream(bad) << text;
+  // goniod does not read [simulator]; gonio-sim checks it at its start.
+  std::string bad_simulator_text = read_file(good);
+  bad_simulator_text.replace(bad_simulator_text.find("source_power = 1.0e-3"), 21, "source_power = -1.0");
+  const std::string bad_simulator = dir + "/bad_sim.toml";
+  std::ofstream(bad_simulator) << bad_simulator_text;
   const std::string bad_faults = dir + "/faults.toml";
   std::ofstream(bad_faults) << "[[fault]]\nkind = \"modbus.nonsense\"\n";
   std::vector<std::string> args = GetParam().args;
@@ -281,10 +291,13 @@ TEST_P(GonioSimBadArguments, ExitWithStatusTwoAndSayWhy) {
     if (arg == "RIG") arg = good;
     if (arg == "BAD") arg = bad;
     if (arg == "BAD_FAULTS") arg = bad_faults;
+    if (arg == "BAD_SIMULATOR") arg = bad_simulator;
   }
   SimProcess sim(args, dir + "/stderr.txt");
-  EXPECT_EQ(sim.read_line(), "");  // no ready line
-  EXPECT_EQ(sim.wait_exit(), 2);
+  const std::string ready = sim.read_line();
+  EXPECT_EQ(ready, "");  // no ready line
+  if (!ready.empty()) sim.terminate_and_wait(SIGTERM);  // it served the rig: stop it, not wait forever
+  else EXPECT_EQ(sim.wait_exit(), 2);
   const std::string err = read_file(dir + "/stderr.txt");
   EXPECT_NE(err.find(GetParam().words), std::string::npos) << err;
   std::filesystem::remove_all(dir);
@@ -299,7 +312,9 @@ INSTANTIATE_TEST_SUITE_P(
                       BadArguments{"bad_time_scale", {"--rig", "RIG", "--time-scale", "-3"}, "--time-scale"},
                       BadArguments{"unknown_option", {"--rig", "RIG", "--speed", "3"}, "--speed"},
                       BadArguments{"bad_alpha", {"--rig", "RIG", "--alpha", "0"}, "--alpha: must be a positive number"},
-                      BadArguments{"bad_fault_script", {"--rig", "RIG", "--faults", "BAD_FAULTS"}, "faults.toml"}),
+                      BadArguments{"bad_fault_script", {"--rig", "RIG", "--faults", "BAD_FAULTS"}, "faults.toml"},
+                      BadArguments{"bad_simulator_table", {"--rig", "BAD_SIMULATOR"},
+                                   "source_power = -1.0 in [simulator] must be positive"}),
     [](const ::testing::TestParamInfo<BadArguments>& param_info) { return std::string(param_info.param.title); });
 
 TEST(GonioSimProcess, APortInUseIsAFailureToServeWithStatusOne) {

@@ -18,8 +18,10 @@ namespace gs = gonio::sim;
 
 namespace {
 
+const std::string kExampleRig = std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml";
+
 gp::Rig rig_with_free_ports() {
-  gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
+  gp::Rig rig = gp::load_rig(kExampleRig);
   for (auto& axis : rig.axes) axis.endpoint = "127.0.0.1:0";
   rig.detector.endpoint = "127.0.0.1:0";
   if (rig.monitor) rig.monitor->instrument.endpoint = "127.0.0.1:0";
@@ -48,17 +50,20 @@ double reading_value(const std::string& reply) { return std::stod(reply.substr(0
 
 TEST(RigSim, DetectorReadsTheGroundTruthOfThePresentPose) {
   gs::RigSimOptions options;
+  options.simulator = gs::load_simulator_config(kExampleRig);
   options.time_scale = 1000;
   gs::RigSim sim(rig_with_free_ports(), options);
   const auto ready = sim.ready_json();
   ASSERT_EQ(ready["modbus_tcp"].size(), 1u);
   EXPECT_EQ(sim.served_rig().axes[0].endpoint, ready["modbus_tcp"][0]["endpoint"].get<std::string>());
   EXPECT_EQ(sim.served_rig().detector.endpoint, ready["detector"]["tcp"].get<std::string>());
-  EXPECT_EQ(sim.model(), gp::SampleModel::ggx);
+  EXPECT_EQ(sim.model(), gs::SampleModel::ggx);
   EXPECT_DOUBLE_EQ(sim.alpha(), 0.394);
   EXPECT_DOUBLE_EQ(sim.eta(), 1.51);
-  // What --write-rig writes is a valid rig file.
-  EXPECT_NO_THROW(gp::parse_rig(gp::to_toml(sim.served_rig()), "served.toml"));
+  // What --write-rig writes is a valid rig file, and its [simulator] table reads back the same.
+  const std::string written = gp::to_toml(sim.served_rig()) + "\n" + gs::to_toml(sim.simulator());
+  EXPECT_NO_THROW(gp::parse_rig(written, "served.toml"));
+  EXPECT_EQ(gs::parse_simulator_config(written, "served.toml"), options.simulator);
 
   // Parked at home (0, 0): the detector stands in front of the source and shadows it.
   EXPECT_EQ(sim.true_current(), 0.0);
@@ -80,7 +85,7 @@ TEST(RigSim, DetectorReadsTheGroundTruthOfThePresentPose) {
   for (int i = 0; i < repeats; ++i) sum += reading_value(detector.handle("READ?"));
   const double mean = sum / repeats;
   // Flicker 0.2 % rms per reading: the mean of 20 has 0.045 %; 0.3 % is over 6 sigma.
-  EXPECT_NEAR(mean / (truth + sim.rig().simulator.dark_current), 1.0, 3e-3) << mean;
+  EXPECT_NEAR(mean / (truth + sim.simulator().dark_current), 1.0, 3e-3) << mean;
 
   // The lobe falls off 10 deg away, as the model says (approached from below: no backlash lag).
   move_and_arrive(*detector_arm, sim.clock(), 160.0);
@@ -93,7 +98,7 @@ TEST(RigSim, DetectorReadsTheGroundTruthOfThePresentPose) {
 
 TEST(RigSim, OptionsOverrideTheSimulatedSample) {
   gs::RigSimOptions options;
-  options.model = gp::SampleModel::beckmann;
+  options.model = gs::SampleModel::beckmann;
   options.alpha = 0.2;
   options.eta = 1.45;
   options.lit_from = gp::LitFrom::glass;

@@ -10,18 +10,21 @@
 #include <string>
 
 #include "gonio/protocol/rig.hpp"
+#include "gonio/sim/sim_config.hpp"
 
 namespace {
 
 constexpr double kDeg = std::numbers::pi / 180.0;
 
-gonio::protocol::Rig example_rig() {
-  return gonio::protocol::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
-}
+const std::string kExampleRig = std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml";
+
+gonio::protocol::Rig example_rig() { return gonio::protocol::load_rig(kExampleRig); }
+// Its [simulator] table (source power and drift).
+gonio::sim::SimulatorConfig example_simulator() { return gonio::sim::load_simulator_config(kExampleRig); }
 
 gonio::sim::Optics ground_glass(const gonio::protocol::Rig& rig) {
   return gonio::sim::Optics(
-      gonio::sim::optics_from_rig(rig, gonio::protocol::SampleModel::ggx, 0.394, 1.51));
+      gonio::sim::optics_from_rig(rig, example_simulator(), gonio::sim::SampleModel::ggx, 0.394, 1.51));
 }
 
 gonio::analysis::AxisAngles pose(double sample_deg, double detector_deg) {
@@ -74,7 +77,7 @@ double cone_average(const gonio::analysis::Microfacet<double>& model, const goni
 TEST(RigSimOptics, NormalIncidenceFromAirMatchesTheGoldenBtdf) {
   const auto rig = example_rig();
   const auto optics = ground_glass(rig);
-  const double power = rig.simulator.source_power;
+  const double power = example_simulator().source_power;
   const double beta = std::atan(2.0 / 229.0);
   const auto d = gonio::analysis::directions_from_axes(gonio::analysis::Kinematics::in_plane, pose(0, 180));
   // The model at the cone's centre is physics.md's golden f_t(theta_t = 0) = 17.233 /sr ...
@@ -101,15 +104,16 @@ TEST(RigSimOptics, NormalIncidenceFromGlassMatchesTheGoldenBtdf) {
   EXPECT_NEAR(gonio::analysis::bsdf(ggx(0.394), d.wi, d.wo, 1.51, 1.0), 7.5580, 5e-4);
   const double average = cone_average(ggx(0.394), d.wi, d.wo, 1.51, 1.0, std::atan(2.0 / 229.0));
   const double current = optics.photocurrent(pose(180, 180), 0.0);
-  const double expected = average * rig.simulator.source_power * solid_angle() * hemisphere_t();
+  const double expected = average * example_simulator().source_power * solid_angle() * hemisphere_t();
   EXPECT_NEAR(current / expected, 1.0, 2e-4) << current;
 }
 
 TEST(RigSimOptics, SourceDriftsAndTheShadowedDetectorReadsNothing) {
-  auto rig = example_rig();
-  rig.simulator.source_drift = 0.05;
+  const auto rig = example_rig();
+  auto simulator = example_simulator();
+  simulator.source_drift = 0.05;
   const gonio::sim::Optics optics(
-      gonio::sim::optics_from_rig(rig, gonio::protocol::SampleModel::ggx, 0.394, 1.51, 0.01));
+      gonio::sim::optics_from_rig(rig, simulator, gonio::sim::SampleModel::ggx, 0.394, 1.51, 0.01));
   EXPECT_DOUBLE_EQ(optics.source_power(0.0), 1e-3);
   EXPECT_NEAR(optics.source_power(3600.0), 1e-3 * 1.06, 1e-15);
   EXPECT_NEAR(optics.photocurrent(pose(0, 180), 1800.0) / optics.photocurrent(pose(0, 180), 0.0), 1.03,
@@ -142,6 +146,6 @@ TEST(RigSimOptics, ReflectionLobeAtThirtyDegrees) {
   const auto d = gonio::analysis::directions_from_axes(gonio::analysis::Kinematics::in_plane, pose(30, 60));
   const double point = gonio::analysis::bsdf(model, d.wi, d.wo, 1.0, 1.51);
   ASSERT_GT(point, 0.0);
-  const double expected = point * rig.simulator.source_power * solid_angle() * std::cos(30 * kDeg);
+  const double expected = point * example_simulator().source_power * solid_angle() * std::cos(30 * kDeg);
   EXPECT_NEAR(optics.photocurrent(pose(30, 60), 0.0) / expected, 1.0, 1e-3);
 }

@@ -1,6 +1,7 @@
 // The rig file (docs/rig-file.md): one TOML file describing the rig, read by goniod and gonio-sim
 // alike, so the two always describe the same rig. Degrees, mm and nm in the file; radians, metres
-// and seconds in this struct. parse_rig validates everything before anything connects.
+// and seconds in this struct. parse_rig validates everything goniod uses before anything
+// connects; the [simulator] table is gonio-sim's to read and check.
 #pragma once
 
 #include <optional>
@@ -12,21 +13,14 @@
 
 #include <nlohmann/json_fwd.hpp>
 
+#include "gonio/protocol/toml_reader.hpp"
+
 namespace gonio::protocol {
 
-// "FILE:LINE:COL: what is wrong (what to do)".
-class RigError : public std::runtime_error {
+// "FILE:LINE:COL: what is wrong (what to do)", from the one TOML reader (toml_reader.hpp).
+class RigError : public TomlError {
  public:
-  RigError(const std::string& message, std::string file, int line, int column)
-      : std::runtime_error(message), file_(std::move(file)), line_(line), column_(column) {}
-  const std::string& file() const { return file_; }
-  int line() const { return line_; }      // 1-based; 0 when the problem has no single place
-  int column() const { return column_; }  // 1-based; 0 likewise
-
- private:
-  std::string file_;
-  int line_ = 0;
-  int column_ = 0;
+  explicit RigError(const TomlError& error) : TomlError(error) {}
 };
 
 enum class Kinematics { in_plane, out_of_plane };
@@ -39,7 +33,6 @@ enum class DetectorTransport { serial, tcp, usbtmc };
 enum class LitFrom { air, glass };
 enum class DetectorMode { power, radiance };
 enum class BtdfConvention { incident, transmitted };
-enum class SampleModel { ggx, beckmann, phong };
 
 struct Limits {
   double min = 0.0;  // radians
@@ -140,26 +133,6 @@ struct ApiConfig {
   bool operator==(const ApiConfig&) const = default;
 };
 
-// [simulator]: read by gonio-sim only; goniod ignores it (it is still validated).
-struct SimulatorConfig {
-  double source_power = 1.0e-3;  // amperes the detector reads looking straight into the beam
-  double source_drift = 0.0;     // fractional change of source power per rig hour
-  double dark_current = 2.0e-12;  // amperes
-  double read_noise = 5.0e-13;    // amperes rms per reading
-  bool shot_noise = true;
-  double relative_noise = 0.002;   // source flicker, fraction rms per reading
-  double encoder_noise = 0.0;      // radians rms
-  double following_error = 0.0;    // radians rms while moving
-  int rtu_baud = 115200;           // byte timing of simulated RTU lines
-  // The simulated sample (the ground truth); gonio-sim's --sample-model/--alpha/--eta/--lit-from
-  // override these. eta defaults to [sample] index, lit_from to [sample] lit_from.
-  SampleModel model = SampleModel::ggx;
-  double alpha = 0.394;
-  std::optional<double> eta;
-  std::optional<LitFrom> lit_from;
-  bool operator==(const SimulatorConfig&) const = default;
-};
-
 struct Rig {
   std::string name;
   Kinematics kinematics = Kinematics::in_plane;
@@ -171,7 +144,8 @@ struct Rig {
   SampleConfig sample;
   StorageConfig storage;
   ApiConfig api;
-  SimulatorConfig simulator;
+  // [simulator] is gonio-sim's (simulators/include/gonio/sim/sim_config.hpp): parse_rig accepts
+  // the table without reading it, and to_toml does not write it.
   std::string source_name;  // the file it was read from (not compared)
 
   // The axis with this role, or nullptr.
@@ -186,6 +160,8 @@ Rig parse_rig(std::string_view text, const std::string& source_name);
 Rig load_rig(const std::string& path);
 
 // A complete rig file that parses back to the same Rig (to within rounding of degree conversions).
+// It has no [simulator] table: goniod's run snapshots keep what goniod uses; gonio-sim's
+// --write-rig appends its own table (sim_config.hpp).
 std::string to_toml(const Rig& rig);
 // The rig in the API's units (degrees, mm, nm), for GET /v1/rig.
 nlohmann::json to_json(const Rig& rig);
@@ -201,8 +177,6 @@ const char* to_string(DetectorTransport value);
 const char* to_string(LitFrom value);
 const char* to_string(DetectorMode value);
 const char* to_string(BtdfConvention value);
-const char* to_string(SampleModel value);
-std::optional<SampleModel> sample_model_from_string(std::string_view name);
 std::optional<LitFrom> lit_from_from_string(std::string_view name);
 
 // "host:port" split; throws std::invalid_argument on a malformed endpoint.

@@ -21,6 +21,7 @@
 #include "gonio/analysis/microfacet.hpp"
 #include "gonio/analysis/reduction.hpp"
 #include "gonio/protocol/rig.hpp"
+#include "gonio/sim/sim_config.hpp"
 
 namespace gonio::sim {
 
@@ -39,10 +40,11 @@ struct OpticsConfig {
   std::string validate() const;
 };
 
-// The configuration the rig file describes, with the simulated sample (model, alpha, eta) and the
-// extra drift of a fault script. eta <= 0 takes [sample] index.
-OpticsConfig optics_from_rig(const protocol::Rig& rig, protocol::SampleModel model, double alpha,
-                             double eta, double extra_drift_per_hour = 0.0);
+// The configuration the rig file describes (its [simulator] table: the source's power and drift),
+// with the simulated sample (model, alpha, eta) and the extra drift of a fault script. eta <= 0
+// takes [sample] index.
+OpticsConfig optics_from_rig(const protocol::Rig& rig, const SimulatorConfig& simulator, SampleModel model,
+                             double alpha, double eta, double extra_drift_per_hour = 0.0);
 
 class Optics {
  public:
@@ -62,6 +64,6 @@ class Optics {
   mutable double cached_fraction_ = 0.0;
 };
 
-analysis::Distribution to_distribution(protocol::SampleModel model);
+analysis::Distribution to_distribution(SampleModel model);
 
 }  // namespace gonio::sim

@@ -23,12 +23,15 @@
 #include "gonio/sim/faults.hpp"
 #include "gonio/sim/modbus_server.hpp"
 #include "gonio/sim/optics.hpp"
+#include "gonio/sim/sim_config.hpp"
 
 namespace gonio::sim {
 
 struct RigSimOptions {
-  // The simulated sample; unset values come from [simulator] (then [sample] for eta).
-  std::optional<protocol::SampleModel> model;
+  // The rig file's [simulator] table (load_simulator_config); the defaults when not given.
+  SimulatorConfig simulator;
+  // The simulated sample; unset values come from `simulator` (then [sample] for eta).
+  std::optional<SampleModel> model;
   std::optional<double> alpha;
   std::optional<double> eta;
   std::optional<protocol::LitFrom> lit_from;
@@ -54,8 +57,10 @@ class RigSim {
   nlohmann::json ready_json() const;
   // {"stopped":true,"rig_time":...,"modbus":{...},"detector_queries":...}
   nlohmann::json final_json() const;
-  // The rig file with the endpoints actually served (ports picked, ptys created).
+  // The rig file with the endpoints actually served (ports picked, ptys created); its [simulator]
+  // table is simulator() (--write-rig writes both: protocol::to_toml has no [simulator]).
   const protocol::Rig& served_rig() const { return served_; }
+  const SimulatorConfig& simulator() const { return options_.simulator; }
 
   double rig_time() const { return clock_.now(); }
   const VirtualClock& clock() const { return clock_; }
@@ -67,7 +72,7 @@ class RigSim {
   SimAxis* axis(protocol::AxisRole role) const;
   SimDetector& detector() { return *detector_; }
   const protocol::Rig& rig() const { return rig_; }
-  protocol::SampleModel model() const { return model_; }
+  SampleModel model() const { return model_; }
   double alpha() const { return alpha_; }
   double eta() const { return optics_->config().sample_index; }
   protocol::LitFrom lit_from() const { return lit_from_; }
@@ -84,7 +89,7 @@ class RigSim {
   protocol::Rig rig_;
   protocol::Rig served_;
   RigSimOptions options_;
-  protocol::SampleModel model_ = protocol::SampleModel::ggx;
+  SampleModel model_ = SampleModel::ggx;
   double alpha_ = 0.0;
   protocol::LitFrom lit_from_ = protocol::LitFrom::air;
   VirtualClock clock_;

@@ -5,7 +5,7 @@ add_library(gonio_sim ${GONIO_SIM_SOURCES})
 target_include_directories(gonio_sim PUBLIC include)
 target_link_libraries(gonio_sim
   PUBLIC gonio_analysis gonio_protocol Threads::Threads
-  PRIVATE PkgConfig::MODBUS tomlplusplus::tomlplusplus util gonio_warnings)
+  PRIVATE PkgConfig::MODBUS util gonio_warnings)
 if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/gonio-sim/main.cpp)
   add_executable(gonio-sim gonio-sim/main.cpp)
   target_link_libraries(gonio-sim PRIVATE gonio_sim CLI11::CLI11 gonio_warnings)

@@ -1,10 +1,7 @@
 #include "gonio/sim/faults.hpp"
 
-#include <cmath>
-#include <fstream>
-#include <sstream>
 #include <stdexcept>
-#include <toml++/toml.h>
+#include <utility>
 
 namespace gonio::sim {
 namespace {
@@ -53,92 +50,44 @@ double uniform01(std::uint64_t seed, std::size_t fault, int unit, std::int64_t e
   return static_cast<double>(h >> 11) * 0x1.0p-53;  // 53 random bits: [0, 1)
 }
 
-[[noreturn]] void fail(const std::string& source, const toml::source_region& where,
-                       const std::string& what) {
-  std::ostringstream out;
-  out << source << ":" << where.begin.line << ": " << what;
-  throw std::runtime_error(out.str());
-}
-
 bool unit_applies(FaultKind kind) {
   const FaultSite site = site_of(kind);
   return site == FaultSite::modbus || site == FaultSite::axis;
 }
 
-Fault parse_fault(const toml::table& table, const std::string& source) {
-  Fault fault;
-  const toml::node* kind_node = table.get("kind");
-  if (!kind_node) fail(source, table.source(), "[[fault]] needs a kind (one of " + all_kind_names() + ")");
-  const auto kind_text = kind_node->value<std::string>();
-  if (!kind_text) fail(source, kind_node->source(), "kind must be a string");
-  const auto kind = fault_kind_from_string(*kind_text);
-  if (!kind)
-    fail(source, kind_node->source(),
-         "unknown fault kind \"" + *kind_text + "\" (known: " + all_kind_names() + ")");
-  fault.kind = *kind;
+const std::vector<std::string> kFaultKeys = {"kind", "unit", "after", "count", "probability", "code", "duration", "rate"};
+constexpr std::int64_t kMaxEvent = std::int64_t{1} << 53;  // events are counted exactly in a double too
 
-  bool has_after = false, has_count = false, has_probability = false, has_rate = false;
-  for (const auto& [key, node] : table) {
-    const std::string name(key.str());
-    const toml::source_region& where = node.source();
-    auto integer = [&](std::int64_t min, std::int64_t max) {
-      const auto v = node.value<std::int64_t>();
-      if (!v || !node.is_integer())
-        fail(source, where, name + " must be an integer");
-      if (*v < min || *v > max)
-        fail(source, where, name + " = " + std::to_string(*v) + " is out of range [" +
-                                std::to_string(min) + ", " + std::to_string(max) + "]");
-      return *v;
-    };
-    auto real = [&]() {
-      const auto v = node.value<double>();  // integers convert too
-      if (!v || !(node.is_floating_point() || node.is_integer()) || !std::isfinite(*v))
-        fail(source, where, name + " must be a finite number");
-      return *v;
-    };
-    auto only_for = [&](FaultKind wanted) {
-      if (fault.kind != wanted)
-        fail(source, key.source(), "key " + name + " does not apply to " + to_string(fault.kind) +
-                                       " (only to " + to_string(wanted) + ")");
-    };
-    if (name == "kind") {
-      continue;
-    } else if (name == "unit") {
-      fault.unit = static_cast<int>(integer(0, 247));
-    } else if (name == "after") {
-      fault.after = integer(0, std::int64_t{1} << 53);
-      has_after = true;
-    } else if (name == "count") {
-      fault.count = integer(1, std::int64_t{1} << 53);
-      has_count = true;
-    } else if (name == "probability") {
-      fault.probability = real();
-      if (!(fault.probability > 0.0 && fault.probability <= 1.0))
-        fail(source, where, "probability must be in (0, 1]");
-      has_probability = true;
-    } else if (name == "code") {
-      only_for(FaultKind::modbus_exception);
-      fault.code = static_cast<int>(integer(1, 255));
-    } else if (name == "duration") {
-      only_for(FaultKind::detector_disconnect);
-      fault.duration = real();
-      if (!(fault.duration > 0.0)) fail(source, where, "duration must be > 0 rig seconds");
-    } else if (name == "rate") {
-      only_for(FaultKind::source_drift);
-      fault.rate = real();
-      has_rate = true;
-    } else {
-      fail(source, key.source(),
-           "unknown key " + name +
-               " in [[fault]] (known: kind, unit, after, count, probability, code, duration, rate)");
-    }
-  }
-  if (has_probability && (has_after || has_count))
-    fail(source, table.source(), "probability replaces after/count: give one or the other");
+Fault parse_fault(const protocol::TomlTable& in) {
+  protocol::Names<FaultKind> kinds;
+  for (const auto& entry : kind_names) kinds.emplace_back(entry.name, entry.kind);
+  Fault fault;
+  fault.kind = in.choice("kind", kinds, protocol::Required("give the fault's kind, one of " + all_kind_names()));
+  // Keys of one kind only: refused on another, where they would be silently meaningless.
+  const std::pair<const char*, FaultKind> kind_keys[] = {{"code", FaultKind::modbus_exception},
+                                                         {"duration", FaultKind::detector_disconnect},
+                                                         {"rate", FaultKind::source_drift}};
+  for (const auto& [key, wanted] : kind_keys)
+    if (in.has(key) && fault.kind != wanted)
+      in.fail(key, std::string("key ") + key + " does not apply to " + to_string(fault.kind),
+              std::string("only to ") + to_string(wanted) + "; remove it");
+  if (const auto unit = in.integer("unit", protocol::IntRange{0, 247})) fault.unit = static_cast<int>(*unit);
+  const bool has_after = in.has("after"), has_count = in.has("count");
+  fault.after = in.integer("after", fault.after, protocol::IntRange{0, kMaxEvent});
+  fault.count = in.integer("count", fault.count, protocol::IntRange{1, kMaxEvent});
+  const auto probability =
+      in.number("probability", protocol::Range{.min = 0, .min_open = true, .max = 1, .unit = "(a chance per event)"});
+  if (probability) fault.probability = *probability;
+  fault.code = static_cast<int>(in.integer("code", fault.code, protocol::IntRange{1, 255}));
+  fault.duration = in.number("duration", fault.duration, protocol::Range::positive("rig seconds"));
+  const auto rate = in.number("rate");
+  if (rate) fault.rate = *rate;
+  if (probability && (has_after || has_count))
+    in.fail("probability replaces after/count", "give one or the other");
   if (fault.kind == FaultKind::source_drift) {
-    if (!has_rate) fail(source, table.source(), "source.drift needs a rate (fraction per rig hour)");
-    if (has_after || has_count || has_probability || fault.unit)
-      fail(source, table.source(), "source.drift takes only a rate");
+    if (!rate) in.missing("rate", "source.drift needs a rate (fraction per rig hour)");
+    if (has_after || has_count || probability || fault.unit)
+      in.fail("source.drift takes only a rate", "remove unit, after, count and probability");
   }
   if (!unit_applies(fault.kind)) fault.unit.reset();  // detector kinds: the unit is ignored
   return fault;
@@ -201,33 +150,24 @@ FaultScript& FaultScript::operator=(FaultScript&& other) noexcept {
 }
 
 FaultScript FaultScript::load(const std::string& path, std::uint64_t seed) {
-  std::ifstream in(path);
-  if (!in) throw std::runtime_error("cannot open fault script " + path);
-  std::ostringstream text;
-  text << in.rdbuf();
-  return parse(text.str(), path, seed);
+  std::string text;
+  try {
+    text = protocol::read_toml_file(path, "fault script");
+  } catch (const protocol::TomlError& error) {
+    throw FaultScriptError(error);
+  }
+  return parse(text, path, seed);
 }
 
 FaultScript FaultScript::parse(const std::string& text, const std::string& source_name,
                                std::uint64_t seed) {
-  toml::table root;
-  try {
-    root = toml::parse(text, source_name);
-  } catch (const toml::parse_error& error) {
-    std::ostringstream out;
-    out << source_name << ":" << error.source().begin.line << ": " << error.description();
-    throw std::runtime_error(out.str());
-  }
   std::vector<Fault> faults;
-  for (const auto& [key, node] : root) {
-    if (key.str() != "fault")
-      fail(source_name, key.source(),
-           "unknown top-level key " + std::string(key.str()) + " (a fault script holds [[fault]] tables)");
-    const toml::array* array = node.as_array();
-    if (!array || !array->is_array_of_tables())
-      fail(source_name, node.source(), "fault must be an array of tables: write [[fault]]");
-    for (const toml::node& element : *array)
-      faults.push_back(parse_fault(*element.as_table(), source_name));
+  try {
+    const protocol::TomlTable root = protocol::parse_toml(text, source_name);
+    root.refuse_unknown_keys({"fault"});
+    for (const protocol::TomlTable& table : root.tables("fault", kFaultKeys)) faults.push_back(parse_fault(table));
+  } catch (const protocol::TomlError& error) {
+    throw FaultScriptError(error);
   }
   return FaultScript(std::move(faults), seed);
 }

@@ -1,4 +1,4 @@
-// Fault scripts: parsing (file:line errors), after/count and seeded probability, every Modbus
+// Fault scripts: parsing (FILE:LINE:COL errors from the one TOML reader), after/count and seeded probability, every Modbus
 // fault kind seen on the wire by a raw libmodbus client, and the axis faults' status bits.
 #include <gtest/gtest.h>
 #include <modbus/modbus.h>
@@ -24,7 +24,7 @@ namespace {
 std::string parse_error(const std::string& text) {
   try {
     FaultScript::parse(text, "faults.toml", 1);
-  } catch (const std::runtime_error& error) {
+  } catch (const FaultScriptError& error) {
     return error.what();
   }
   return "";
@@ -109,8 +109,12 @@ rate = 0.05
 
 TEST(FaultScript, ErrorsNameFileLineAndTheBadKeyOrValue) {
   std::string error = parse_error("[[fault]]\nkind = \"modbus.timeout\"\nafter = 3\nbogus = 1\n");
-  EXPECT_NE(error.find("faults.toml:4:"), std::string::npos) << error;
-  EXPECT_NE(error.find("bogus"), std::string::npos) << error;
+  EXPECT_NE(error.find("faults.toml:4:1: unknown key 'bogus' in [fault 1] (known keys: kind, unit, after"),
+            std::string::npos)
+      << error;
+  error = parse_error("[[fault]]\nkind = \"modbus.timeout\"\nafterr = 3\n");
+  EXPECT_NE(error.find("faults.toml:3:1: unknown key 'afterr' in [fault 1] (did you mean 'after'?"), std::string::npos)
+      << error;
 
   error = parse_error("\n\n[[fault]]\nkind = \"modbus.explode\"\n");
   EXPECT_NE(error.find("faults.toml:4:"), std::string::npos) << error;
@@ -123,7 +127,9 @@ TEST(FaultScript, ErrorsNameFileLineAndTheBadKeyOrValue) {
 
   error = parse_error("[[fault]]\nkind = \"axis.stall\"\ncount = \"two\"\n");
   EXPECT_NE(error.find("faults.toml:3:"), std::string::npos) << error;
-  EXPECT_NE(error.find("count must be an integer"), std::string::npos) << error;
+  EXPECT_NE(error.find("count in [fault 1] is a string, expected an integer"), std::string::npos) << error;
+  error = parse_error("[[fault]]\nkind = \"axis.stall\"\ncount = 2.0\n");  // a float is never an integer
+  EXPECT_NE(error.find("faults.toml:3:9: count in [fault 1] is a float, expected an integer"), std::string::npos) << error;
 
   error = parse_error("[[fault]]\nkind = \"modbus.timeout\"\ncode = 3\n");
   EXPECT_NE(error.find("faults.toml:3:"), std::string::npos) << error;
@@ -134,16 +140,19 @@ TEST(FaultScript, ErrorsNameFileLineAndTheBadKeyOrValue) {
   EXPECT_NE(error.find("probability replaces after/count"), std::string::npos) << error;
 
   error = parse_error("[[fault]]\nunit = 1\n");
-  EXPECT_NE(error.find("needs a kind"), std::string::npos) << error;
+  EXPECT_NE(error.find("faults.toml:1:1: missing key 'kind' in [fault 1] (give the fault's kind, one of modbus.timeout"),
+            std::string::npos)
+      << error;
 
   error = parse_error("seed = 4\n");
-  EXPECT_NE(error.find("faults.toml:1:"), std::string::npos) << error;
-  EXPECT_NE(error.find("seed"), std::string::npos) << error;
+  EXPECT_NE(error.find("faults.toml:1:1: unknown table or key 'seed' at the top level (known tables: fault)"),
+            std::string::npos)
+      << error;
 
   error = parse_error("[[fault]]\nkind = \"modbus.timeout\"\nafter = = 2\n");  // TOML syntax
   EXPECT_NE(error.find("faults.toml:3:"), std::string::npos) << error;
 
-  EXPECT_THROW(FaultScript::load("/nonexistent/faults.toml", 1), std::runtime_error);
+  EXPECT_THROW(FaultScript::load("/nonexistent/faults.toml", 1), FaultScriptError);
 }
 
 TEST(FaultScript, LoadNamesThePath) {
@@ -155,7 +164,7 @@ TEST(FaultScript, LoadNamesThePath) {
   try {
     FaultScript::load(path, 1);
     ADD_FAILURE() << "a negative after was accepted";
-  } catch (const std::runtime_error& error) {
+  } catch (const std::runtime_error& error) {  // what gonio-sim and RigSim catch
     EXPECT_NE(std::string(error.what()).find(path + ":3:"), std::string::npos) << error.what();
   }
   std::remove(path.c_str());

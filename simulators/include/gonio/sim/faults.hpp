@@ -25,7 +25,16 @@
 #include <string>
 #include <vector>
 
+#include "gonio/protocol/toml_reader.hpp"
+
 namespace gonio::sim {
+
+// A refusal of a fault script, "FILE:LINE:COL: what is wrong (what to do)" (the one TOML reader's
+// format); a std::runtime_error like every TomlError.
+class FaultScriptError : public protocol::TomlError {
+ public:
+  explicit FaultScriptError(const protocol::TomlError& error) : TomlError(error) {}
+};
 
 enum class FaultKind {
   modbus_timeout,      // request swallowed, no reply
@@ -66,7 +75,7 @@ class FaultScript {
   FaultScript(FaultScript&& other) noexcept;  // not thread-safe against the moved-from script
   FaultScript& operator=(FaultScript&& other) noexcept;
 
-  // Parses a script file; throws std::runtime_error naming file:line and what is wrong.
+  // Parses a script file; throws FaultScriptError naming FILE:LINE:COL and what is wrong.
   static FaultScript load(const std::string& path, std::uint64_t seed);
   static FaultScript parse(const std::string& text, const std::string& source_name,
                            std::uint64_t seed);

@@ -134,19 +134,32 @@ TEST(Plan, BadPlansAreRefusedWithTheirPlace) {
     return s.replace(at, from.size(), to);
   };
   const std::vector<Bad> cases = {
-      {with("name = \"t\"", "name = \"t\"\ncolour = 3"), "bad.toml:4:10: unknown key 'colour' in [plan]"},
-      {with("incidences = [30.0]", "incidences = []"), "'incidences' must be a non-empty array"},
-      {with("incidences = [30.0]", "incidences = [95.0]"), "(-90, 90)"},
-      {with("step = 10.0", "step = 0.0"), "step must be > 0"},
-      {with("from = -40.0", "from = 50.0"), "from <= to"},
-      {with("sides = [\"transmission\"]", "sides = [\"reflection\"]"), "side not listed"},
-      {with("sides = [\"transmission\"]", "sides = [\"transmision\"]"), "side must be"},
-      {with("integration = 0.1", "integration = -1"), "integration must be"},
-      {with("integration = 0.1", "integration = 0.1\nrepeats = 0"), "'repeats' must be between 1"},
+      {with("name = \"t\"", "name = \"t\"\ncolour = 3"),
+       "bad.toml:4:1: unknown key 'colour' in [plan] (known keys: name, description)"},
+      {with("incidences = [30.0]", "incidences = []"),
+       "bad.toml:5:14: incidences in [sweep] has 0 elements, expected at least 1"},
+      {with("incidences = [30.0]", "incidences = [95.0]"),
+       "bad.toml:5:15: incidences (element 1) = 95.0 in [sweep] is outside (-90, 90) (give a value in (-90, 90) degrees)"},
+      {with("step = 10.0", "step = 0.0"),
+       "bad.toml:11:8: step = 0.0 in [sweep.outgoing 1] must be positive (give a value > 0 degrees)"},
+      {with("from = -40.0", "from = 50.0"), "bad.toml:9:8: from = 50.0 > to = 40.0 in [sweep.outgoing 1] (write the range with from <= to"},
+      {with("sides = [\"transmission\"]", "sides = [\"reflection\"]"), "range for a side not listed in 'sides'"},
+      {with("sides = [\"transmission\"]", "sides = [\"transmision\"]"),
+       "bad.toml:6:10: sides (element 1) = \"transmision\" in [sweep] is not one of reflection | transmission (did you mean \"transmission\"?)"},
+      {with("sides = [\"transmission\"]", "sides = [\"transmission\", \"transmission\"]"), "side \"transmission\" listed twice"},
+      {with("integration = 0.1", "integration = -1"),
+       "bad.toml:13:15: integration = -1 in [acquisition] is outside (0, 3600] (give a value in (0, 3600] seconds)"},
+      {with("integration = 0.1", "integration = 0.1\nrepeats = 0"),
+       "bad.toml:14:11: repeats = 0 in [acquisition] is outside [1, 1000000] (give an integer from 1 to 1000000)"},
+      {with("integration = 0.1", "integration = 0.1\nrepeats = 2.0"), "repeats in [acquisition] is a float, expected an integer"},
+      {with("integration = 0.1", "integration = 0.1\nblocked = \"skip\""), "blocked = \"skip\" in [acquisition] is not one of mask | refuse"},
       {with("[sweep]", "[sweep]\nazimuths = [0.0, 45.0]"), "this rig is in-plane"},
-      {with("[plan]", "[plan]\n[plan.x]"), "bad.toml"},
-      {"[plan\nname=1", "not valid TOML"},
-      {with("integration = 0.1", "integration = \"fast\""), "'integration' must be a number"},
+      {with("[plan]", "[plan]\n[plan.x]"), "unknown key 'x' in [plan] (known keys: name, description)"},
+      {"[plan\nname=1", "TOML syntax: "},
+      {with("integration = 0.1", "integration = \"fast\""),
+       "bad.toml:13:15: integration in [acquisition] is a string, expected a number (write integration as a number)"},
+      {with("[acquisition]\nintegration = 0.1\n", ""), "bad.toml:1:1: missing table [acquisition]"},
+      {with("step = 10.0", "step = 1e-6"), "(to - from) / step = 8e+07 in [sweep.outgoing 1] is more than 100000 points"},
   };
   for (const Bad& b : cases) {
     const std::string message = refusal(b.text, rig);
@@ -194,7 +207,8 @@ TEST(Plan, FitTableAsksForAFitOnCompletion) {
   EXPECT_EQ(plan.fit.incidences_deg, (std::vector<double>{0.0, 30.0}));
   EXPECT_TRUE(plan.fit.point_model);
   EXPECT_TRUE(gd::parse_plan(std::string(kMinimal) + "[fit]\n", "t.toml", rig).fit.requested);
-  EXPECT_NE(refusal(std::string(kMinimal) + "[fit]\nmodels = [\"cook\"]\n", rig).find("unknown model"),
+  EXPECT_NE(refusal(std::string(kMinimal) + "[fit]\nmodels = [\"cook\"]\n", rig)
+                .find("models (element 1) = \"cook\" in [fit] is not one of ggx | beckmann | phong"),
             std::string::npos);
   EXPECT_NE(refusal(std::string(kMinimal) + "[fit]\nsolver = 1\n", rig).find("solver"), std::string::npos);
 }
@@ -300,3 +314,4 @@ TEST(Plan, TheNormalDirectionIsMeasuredOncePerIncidence) {
   ASSERT_FALSE(at_pole.empty());
   for (const auto& [key, n] : at_pole) EXPECT_EQ(n, 1) << "theta_i " << key.first << " rad: " << n << " points at theta_o = 0";
 }
+

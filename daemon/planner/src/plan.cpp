@@ -4,11 +4,12 @@
 
 #include <algorithm>
 #include <cmath>
-#include <fstream>
+#include <limits>
 #include <map>
 #include <set>
 #include <sstream>
-#include <toml++/toml.h>
+
+#include "gonio/protocol/toml_reader.hpp"
 
 namespace gonio::daemon {
 namespace {
@@ -19,97 +20,135 @@ using ga::deg_to_rad;
 using ga::rad_to_deg;
 
 constexpr double kSameAngle = 1e-9;  // radians: two theta_o closer than this are one point
+constexpr double kMaxRangeSteps = 100000;      // steps in one [[sweep.outgoing]] range
+constexpr double kMaxRefinementSteps = 10000;  // steps each side of a refinement's centre
 
-std::string where(const std::string& file, const toml::source_region& region) {
-  std::ostringstream out;
-  out << file << ":" << region.begin.line << ":" << region.begin.column;
-  return out.str();
-}
+const gp::Names<ga::Lobe> kSides = {{"reflection", ga::Lobe::reflection}, {"transmission", ga::Lobe::transmission}};
+const gp::Names<ga::Medium> kMedia = {{"air", ga::Medium::air}, {"glass", ga::Medium::glass}};
+const gp::Names<std::string> kModels = {{"ggx", "ggx"}, {"beckmann", "beckmann"}, {"phong", "phong"}};
+const gp::Names<bool> kBlocked = {{"mask", false}, {"refuse", true}};  // true: refuse the plan
 
-[[noreturn]] void fail(const std::string& file, const toml::node& node, const std::string& what) {
-  throw PlanError(where(file, node.source()) + ": " + what);
-}
+const gp::IntRange kCount{0, 1000000};
 
-[[noreturn]] void fail_at(const std::string& file, const std::string& what) {
-  throw PlanError(file + ": " + what);
-}
-
-void check_keys(const std::string& file, const toml::table& table, const std::string& name,
-                std::initializer_list<std::string_view> allowed) {
-  for (const auto& [key, value] : table) {
-    if (std::find(allowed.begin(), allowed.end(), key.str()) == allowed.end()) {
-      std::string known;
-      for (auto k : allowed) known += (known.empty() ? "" : ", ") + std::string(k);
-      fail(file, value, "unknown key '" + std::string(key.str()) + "' in [" + name +
-                            "] (known keys: " + known + ")");
-    }
-  }
-}
-
-const toml::table& require_table(const std::string& file, const toml::table& parent,
-                                 std::string_view key) {
-  const toml::node* node = parent.get(key);
-  if (!node) fail_at(file, "missing table [" + std::string(key) + "]");
-  if (!node->is_table()) fail(file, *node, "'" + std::string(key) + "' must be a table");
-  return *node->as_table();
-}
-
-double number(const std::string& file, const toml::table& t, std::string_view key,
-              std::optional<double> fallback, const std::string& table_name) {
-  const toml::node* node = t.get(key);
-  if (!node) {
-    if (fallback) return *fallback;
-    fail(file, t, "missing value '" + std::string(key) + "' in [" + table_name + "]");
-  }
-  if (auto v = node->value<double>()) {
-    if (!std::isfinite(*v)) fail(file, *node, "'" + std::string(key) + "' must be finite");
-    return *v;
-  }
-  fail(file, *node, "'" + std::string(key) + "' must be a number");
-}
-
-int integer(const std::string& file, const toml::table& t, std::string_view key, int fallback,
-            int min_value, const std::string& table_name) {
-  const toml::node* node = t.get(key);
-  if (!node) return fallback;
-  const auto v = node->value_exact<int64_t>();
-  if (!v) fail(file, *node, "'" + std::string(key) + "' in [" + table_name + "] must be an integer");
-  if (*v < min_value || *v > 1000000)
-    fail(file, *node, "'" + std::string(key) + "' must be between " + std::to_string(min_value) +
-                          " and 1000000");
-  return static_cast<int>(*v);
-}
-
-std::string text(const std::string& file, const toml::table& t, std::string_view key,
-                 const std::string& fallback) {
-  const toml::node* node = t.get(key);
-  if (!node) return fallback;
-  if (auto v = node->value_exact<std::string>()) return *v;
-  fail(file, *node, "'" + std::string(key) + "' must be a string");
-}
-
-ga::Lobe lobe(const std::string& file, const toml::node& node) {
-  const auto s = node.value_exact<std::string>();
-  const auto l = s ? ga::parse_lobe(*s) : std::nullopt;
-  if (!l) fail(file, node, "side must be \"reflection\" or \"transmission\"");
-  return *l;
-}
-
-Refinement refinement(const std::string& file, const toml::table& refine, std::string_view key) {
-  const toml::node* node = refine.get(key);
-  if (!node) return {};
-  const toml::table* t = node->as_table();
-  if (!t) fail(file, *node, "'" + std::string(key) + "' must be a table {half_width, step}");
-  const std::string name = "sweep.refine." + std::string(key);
-  check_keys(file, *t, name, {"half_width", "step"});
+Refinement read_refinement(const gp::TomlTable& refine, std::string_view key) {
+  const auto in = refine.table(key, {"half_width", "step"});
+  if (!in) return {};
   Refinement r;
-  r.half_width = deg_to_rad(number(file, *t, "half_width", std::nullopt, name));
-  r.step = deg_to_rad(number(file, *t, "step", std::nullopt, name));
-  if (r.half_width < 0 || r.half_width > deg_to_rad(90))
-    fail(file, *node, "half_width must be between 0 and 90 deg");
-  if (r.step <= 0 && r.half_width > 0) fail(file, *node, "step must be > 0");
-  if (r.half_width > 0 && r.half_width / r.step > 10000) fail(file, *node, "more than 10000 refinement points");
+  const double half_width = in->number("half_width", gp::Required("give the half-width around the direction in degrees"),
+                                       gp::Range{.min = 0, .max = 90, .unit = "degrees"});
+  const double step = in->number("step", gp::Required("give the refinement's step in degrees"));
+  if (half_width > 0 && !(step > 0))
+    in->fail("step", "step = " + gp::format_number(step) + " in [" + in->name() + "] must be positive",
+             "give a step > 0 degrees, or half_width = 0 to turn the refinement off");
+  if (half_width > 0 && half_width / step > kMaxRefinementSteps)
+    in->fail("step",
+             "half_width / step = " + gp::format_number(half_width / step) + " in [" + in->name() +
+                 "] gives more than 10000 points each side",
+             "use a coarser step or a narrower half_width");
+  r.half_width = deg_to_rad(half_width);
+  r.step = deg_to_rad(step);
   return r;
+}
+
+Plan read_plan(const gp::TomlTable& root, const gp::Rig& rig) {
+  root.refuse_unknown_keys({"plan", "sweep", "acquisition", "fit"});
+  Plan plan;
+  plan.source_name = root.file();
+  plan.lit_from = rig.sample.lit_from == gp::LitFrom::air ? ga::Medium::air : ga::Medium::glass;
+  plan.isotropic = rig.sample.isotropic;
+
+  const gp::TomlTable meta = root.table("plan", {"name", "description"}, gp::Required("add [plan] with a name"));
+  plan.name = meta.string("name", gp::Required("give the plan a name: name = \"...\""));
+  if (plan.name.empty()) meta.fail("name", "empty name in [plan]", "give the plan a name");
+  plan.description = meta.string("description", std::string());
+
+  const gp::TomlTable sweep =
+      root.table("sweep", {"incidences", "sides", "lit_from", "isotropic", "outgoing", "azimuths", "refine"},
+                 gp::Required("add [sweep] with incidences, sides and [[sweep.outgoing]] ranges"));
+  const gp::Range incidence{.min = -90, .min_open = true, .max = 90, .max_open = true, .unit = "degrees"};
+  const auto incidences = sweep.numbers("incidences", gp::Count{}, incidence);
+  if (!incidences) sweep.missing("incidences", "list the incidences in degrees, e.g. incidences = [0.0, 30.0]");
+  for (double d : *incidences) plan.incidences.push_back(deg_to_rad(d));
+  plan.lit_from = sweep.choice("lit_from", kMedia, plan.lit_from);
+  plan.isotropic = sweep.boolean("isotropic", plan.isotropic);
+  const auto sides = sweep.choices("sides", kSides);
+  if (!sides) sweep.missing("sides", "write sides = [\"reflection\"], [\"transmission\"] or both");
+  for (std::size_t i = 0; i < sides->size(); ++i) {
+    const ga::Lobe side = (*sides)[i];
+    if (std::find(plan.sides.begin(), plan.sides.end(), side) != plan.sides.end())
+      sweep.fail_at(sweep.place("sides", i), "side \"" + std::string(ga::to_string(side)) + "\" listed twice in [sweep]",
+                    "list each side once");
+    plan.sides.push_back(side);
+  }
+  const auto ranges = sweep.tables("outgoing", {"side", "from", "to", "step"});
+  if (ranges.empty())
+    sweep.fail("missing [[sweep.outgoing]] ranges", "add a [[sweep.outgoing]] table {side, from, to, step} per range");
+  for (const gp::TomlTable& in : ranges) {
+    OutgoingRange r;
+    r.side = in.choice("side", kSides, gp::Required("say which side the range measures: side = \"transmission\""));
+    const gp::Range outgoing{.min = -90, .max = 90, .unit = "degrees"};
+    const double from = in.number("from", gp::Required("give the first theta_o in degrees"), outgoing);
+    const double to = in.number("to", gp::Required("give the last theta_o in degrees"), outgoing);
+    if (from > to)
+      in.fail("from",
+              "from = " + gp::format_number(from) + " > to = " + gp::format_number(to) + " in [" + in.name() + "]",
+              "write the range with from <= to, in degrees");
+    const double step = in.number("step", gp::Required("give the spacing in degrees"), gp::Range::positive("degrees"));
+    if ((to - from) / step > kMaxRangeSteps)
+      in.fail("step",
+              "(to - from) / step = " + gp::format_number((to - from) / step) + " in [" + in.name() +
+                  "] is more than 100000 points in one range",
+              "use a coarser step");
+    if (std::find(plan.sides.begin(), plan.sides.end(), r.side) == plan.sides.end())
+      in.fail("side", "range for a side not listed in 'sides' of [sweep]",
+              "add \"" + std::string(ga::to_string(r.side)) + "\" to sides or remove the range");
+    r.from = deg_to_rad(from);
+    r.to = deg_to_rad(to);
+    r.step = deg_to_rad(step);
+    plan.outgoing.push_back(r);
+  }
+  for (ga::Lobe l : plan.sides) {
+    const bool covered = std::any_of(plan.outgoing.begin(), plan.outgoing.end(),
+                                     [&](const OutgoingRange& r) { return r.side == l; });
+    if (!covered)
+      sweep.fail("sides", "side \"" + std::string(ga::to_string(l)) + "\" has no [[sweep.outgoing]] range",
+                 "add a [[sweep.outgoing]] range with side = \"" + std::string(ga::to_string(l)) + "\"");
+  }
+  if (const auto azimuths =
+          sweep.numbers("azimuths", gp::Count{}, gp::Range{.min = -180, .max = 180, .unit = "degrees"})) {
+    plan.azimuths.clear();
+    for (double d : *azimuths) plan.azimuths.push_back(deg_to_rad(d));
+    if (rig.kinematics == gp::Kinematics::in_plane &&
+        std::any_of(plan.azimuths.begin(), plan.azimuths.end(), [](double a) { return a != 0; }))
+      sweep.fail("azimuths", "this rig is in-plane (no out-of-plane detector axis): azimuths must be [0]",
+                 "remove azimuths, or use an out-of-plane rig");
+  }
+  if (const auto refine = sweep.table("refine", {"near_specular", "near_refraction", "near_critical"})) {
+    plan.near_specular = read_refinement(*refine, "near_specular");
+    plan.near_refraction = read_refinement(*refine, "near_refraction");
+    plan.near_critical = read_refinement(*refine, "near_critical");
+  }
+
+  const gp::TomlTable acq = root.table(
+      "acquisition", {"integration", "repeats", "reference_every", "dark_every", "drift_limit", "retries", "blocked"},
+      gp::Required("add [acquisition] (every key has a default, e.g. integration = 0.1)"));
+  plan.integration =
+      acq.number("integration", 0.1, gp::Range{.min = 0, .min_open = true, .max = 3600, .unit = "seconds"});
+  plan.repeats = static_cast<int>(acq.integer("repeats", 1, gp::IntRange{1, 1000000}));
+  plan.reference_every = static_cast<int>(acq.integer("reference_every", 0, kCount));
+  plan.dark_every = static_cast<int>(acq.integer("dark_every", 0, kCount));
+  plan.drift_limit =
+      acq.number("drift_limit", 0.02, gp::Range{.min = 0, .min_open = true, .max = 1, .max_open = true, .unit = "(a fraction)"});
+  plan.retries = static_cast<int>(acq.integer("retries", 3, kCount));
+  plan.refuse_blocked = acq.choice("blocked", kBlocked, false);
+
+  if (const auto fit = root.table("fit", {"models", "incidence", "point_model"})) {
+    plan.fit.requested = true;
+    plan.fit.models = fit->choices("models", kModels).value_or(std::vector<std::string>{});
+    plan.fit.incidences_deg = fit->numbers("incidence", gp::Count::any(), incidence).value_or(std::vector<double>{});
+    plan.fit.point_model = fit->boolean("point_model", false);
+  }
+  return plan;
 }
 
 ga::Kinematics kinematics_of(const gp::Rig& rig) {
@@ -129,6 +168,9 @@ ga::RigLimits limits_of(const gp::Rig& rig) {
   return limits;
 }
 
+// The name messages give the plan (a plan built in code may have none).
+std::string plan_file(const Plan& plan) { return plan.source_name.empty() ? "plan" : plan.source_name; }
+
 std::string describe(const ga::MeasurementPoint& p) {
   std::ostringstream out;
   out.precision(6);
@@ -140,171 +182,22 @@ std::string describe(const ga::MeasurementPoint& p) {
 
 }  // namespace
 
-Plan parse_plan(std::string_view text_in, const std::string& file, const gp::Rig& rig) {
-  toml::table root;
+Plan parse_plan(std::string_view text, const std::string& file, const gp::Rig& rig) {
   try {
-    root = toml::parse(text_in, file);
-  } catch (const toml::parse_error& e) {
-    throw PlanError(where(file, e.source()) + ": " + std::string(e.description()) +
-                    " (the plan is not valid TOML)");
+    return read_plan(gp::parse_toml(text, file), rig);
+  } catch (const gp::TomlError& error) {
+    throw PlanError(error);
   }
-  check_keys(file, root, "top level", {"plan", "sweep", "acquisition", "fit"});
-  Plan plan;
-  plan.source_name = file;
-  plan.lit_from = rig.sample.lit_from == gp::LitFrom::air ? ga::Medium::air : ga::Medium::glass;
-  plan.isotropic = rig.sample.isotropic;
-
-  const toml::table& meta = require_table(file, root, "plan");
-  check_keys(file, meta, "plan", {"name", "description"});
-  plan.name = text(file, meta, "name", "");
-  if (plan.name.empty()) fail(file, meta, "missing value 'name' in [plan]");
-  plan.description = text(file, meta, "description", "");
-
-  const toml::table& sweep = require_table(file, root, "sweep");
-  check_keys(file, sweep, "sweep",
-             {"incidences", "sides", "lit_from", "isotropic", "outgoing", "azimuths", "refine"});
-  const toml::node* inc = sweep.get("incidences");
-  if (!inc || !inc->is_array() || inc->as_array()->empty())
-    fail(file, inc ? *inc : static_cast<const toml::node&>(sweep),
-         "'incidences' must be a non-empty array of angles in degrees");
-  for (const toml::node& v : *inc->as_array()) {
-    const auto d = v.value<double>();
-    if (!d || !std::isfinite(*d) || std::abs(*d) >= 90.0)
-      fail(file, v, "every incidence must be a number of degrees in (-90, 90)");
-    plan.incidences.push_back(deg_to_rad(*d));
-  }
-  if (const toml::node* lit = sweep.get("lit_from")) {
-    const auto s = lit->value_exact<std::string>();
-    const auto m = s ? ga::parse_medium(*s) : std::nullopt;
-    if (!m) fail(file, *lit, "lit_from must be \"air\" or \"glass\"");
-    plan.lit_from = *m;
-  }
-  if (const toml::node* iso = sweep.get("isotropic")) {
-    const auto b = iso->value_exact<bool>();
-    if (!b) fail(file, *iso, "isotropic must be true or false");
-    plan.isotropic = *b;
-  }
-  const toml::node* sides = sweep.get("sides");
-  if (!sides || !sides->is_array() || sides->as_array()->empty())
-    fail(file, sides ? *sides : static_cast<const toml::node&>(sweep),
-         "'sides' must list \"reflection\" and/or \"transmission\"");
-  for (const toml::node& v : *sides->as_array()) {
-    const ga::Lobe l = lobe(file, v);
-    if (std::find(plan.sides.begin(), plan.sides.end(), l) != plan.sides.end())
-      fail(file, v, "side listed twice");
-    plan.sides.push_back(l);
-  }
-  const toml::node* outgoing = sweep.get("outgoing");
-  if (!outgoing || !outgoing->is_array_of_tables())
-    fail(file, outgoing ? *outgoing : static_cast<const toml::node&>(sweep),
-         "missing [[sweep.outgoing]] ranges {side, from, to, step}");
-  for (const toml::node& n : *outgoing->as_array()) {
-    const toml::table& t = *n.as_table();
-    check_keys(file, t, "sweep.outgoing", {"side", "from", "to", "step"});
-    OutgoingRange r;
-    const toml::node* side = t.get("side");
-    if (!side) fail(file, t, "missing value 'side' in [[sweep.outgoing]]");
-    r.side = lobe(file, *side);
-    const double from = number(file, t, "from", std::nullopt, "sweep.outgoing");
-    const double to = number(file, t, "to", std::nullopt, "sweep.outgoing");
-    const double step = number(file, t, "step", std::nullopt, "sweep.outgoing");
-    if (from < -90 || to > 90 || from > to)
-      fail(file, t, "outgoing range must satisfy -90 <= from <= to <= 90 (degrees)");
-    if (step <= 0) fail(file, *t.get("step"), "step must be > 0 degrees");
-    if ((to - from) / step > 100000) fail(file, t, "more than 100000 points in one range");
-    r.from = deg_to_rad(from);
-    r.to = deg_to_rad(to);
-    r.step = deg_to_rad(step);
-    if (std::find(plan.sides.begin(), plan.sides.end(), r.side) == plan.sides.end())
-      fail(file, *side, "range for a side not listed in 'sides'");
-    plan.outgoing.push_back(r);
-  }
-  for (ga::Lobe l : plan.sides) {
-    const bool covered = std::any_of(plan.outgoing.begin(), plan.outgoing.end(),
-                                     [&](const OutgoingRange& r) { return r.side == l; });
-    if (!covered)
-      fail(file, *sides, "side \"" + std::string(ga::to_string(l)) + "\" has no [[sweep.outgoing]] range");
-  }
-  if (const toml::node* az = sweep.get("azimuths")) {
-    if (!az->is_array() || az->as_array()->empty()) fail(file, *az, "'azimuths' must be an array of degrees");
-    plan.azimuths.clear();
-    for (const toml::node& v : *az->as_array()) {
-      const auto d = v.value<double>();
-      if (!d || !std::isfinite(*d) || std::abs(*d) > 180.0)
-        fail(file, v, "every azimuth must be a number of degrees in [-180, 180]");
-      plan.azimuths.push_back(deg_to_rad(*d));
-    }
-    if (rig.kinematics == gp::Kinematics::in_plane &&
-        std::any_of(plan.azimuths.begin(), plan.azimuths.end(), [](double a) { return a != 0; }))
-      fail(file, *az, "this rig is in-plane (no out-of-plane detector axis): azimuths must be [0]");
-  }
-  if (const toml::node* refine = sweep.get("refine")) {
-    const toml::table* t = refine->as_table();
-    if (!t) fail(file, *refine, "[sweep.refine] must be a table");
-    check_keys(file, *t, "sweep.refine", {"near_specular", "near_refraction", "near_critical"});
-    plan.near_specular = refinement(file, *t, "near_specular");
-    plan.near_refraction = refinement(file, *t, "near_refraction");
-    plan.near_critical = refinement(file, *t, "near_critical");
-  }
-
-  const toml::table& acq = require_table(file, root, "acquisition");
-  check_keys(file, acq, "acquisition",
-             {"integration", "repeats", "reference_every", "dark_every", "drift_limit", "retries",
-              "blocked"});
-  plan.integration = number(file, acq, "integration", 0.1, "acquisition");
-  if (!(plan.integration > 0 && plan.integration <= 3600))
-    fail(file, *acq.get("integration"), "integration must be in (0, 3600] seconds");
-  plan.repeats = integer(file, acq, "repeats", 1, 1, "acquisition");
-  plan.reference_every = integer(file, acq, "reference_every", 0, 0, "acquisition");
-  plan.dark_every = integer(file, acq, "dark_every", 0, 0, "acquisition");
-  plan.drift_limit = number(file, acq, "drift_limit", 0.02, "acquisition");
-  if (!(plan.drift_limit > 0 && plan.drift_limit < 1))
-    fail(file, *acq.get("drift_limit"), "drift_limit must be a fraction in (0, 1)");
-  plan.retries = integer(file, acq, "retries", 3, 0, "acquisition");
-  const std::string blocked = text(file, acq, "blocked", "mask");
-  if (blocked != "mask" && blocked != "refuse")
-    fail(file, *acq.get("blocked"), "blocked must be \"mask\" or \"refuse\"");
-  plan.refuse_blocked = blocked == "refuse";
-
-  if (const toml::node* fit_node = root.get("fit")) {
-    const toml::table* fit = fit_node->as_table();
-    if (!fit) fail(file, *fit_node, "[fit] must be a table");
-    check_keys(file, *fit, "fit", {"models", "incidence", "point_model"});
-    plan.fit.requested = true;
-    if (const toml::node* models = fit->get("models")) {
-      if (!models->is_array() || models->as_array()->empty())
-        fail(file, *models, "'models' must list \"ggx\", \"beckmann\" and/or \"phong\"");
-      for (const toml::node& v : *models->as_array()) {
-        const auto m = v.value_exact<std::string>();
-        if (!m || (*m != "ggx" && *m != "beckmann" && *m != "phong"))
-          fail(file, v, "unknown model (write \"ggx\", \"beckmann\" or \"phong\")");
-        plan.fit.models.push_back(*m);
-      }
-    }
-    if (const toml::node* inc_node = fit->get("incidence")) {
-      if (!inc_node->is_array()) fail(file, *inc_node, "'incidence' must be an array of degrees, e.g. [0]");
-      for (const toml::node& v : *inc_node->as_array()) {
-        const auto d = v.value<double>();
-        if (!d || !std::isfinite(*d) || std::abs(*d) >= 90.0)
-          fail(file, v, "every fit incidence must be a number of degrees in (-90, 90)");
-        plan.fit.incidences_deg.push_back(*d);
-      }
-    }
-    if (const toml::node* pm = fit->get("point_model")) {
-      const auto b = pm->value_exact<bool>();
-      if (!b) fail(file, *pm, "point_model must be true or false");
-      plan.fit.point_model = *b;
-    }
-  }
-  return plan;
 }
 
 Plan load_plan(const std::string& path, const gp::Rig& rig) {
-  std::ifstream in(path);
-  if (!in) throw PlanError(path + ": cannot read the plan file (check the path and permissions)");
-  std::stringstream buffer;
-  buffer << in.rdbuf();
-  return parse_plan(buffer.str(), path, rig);
+  std::string text;
+  try {
+    text = gp::read_toml_file(path, "plan file");
+  } catch (const gp::TomlError& error) {
+    throw PlanError(error);
+  }
+  return parse_plan(text, path, rig);
 }
 
 double trapezoid_time(double distance, double speed, double acceleration) {
@@ -542,14 +435,14 @@ ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOpt
       if (p.masked) offending.push_back(describe(p.point) + ": blocked by '" + p.mask_reason + "'");
   }
   if (!offending.empty()) {
-    std::string message = plan.source_name + ": " + std::to_string(offending.size()) +
+    std::string message = plan_file(plan) + ": " + std::to_string(offending.size()) +
                           " point(s) cannot be measured on this rig (nothing has moved):";
     const size_t shown = std::min<size_t>(offending.size(), 20);
     for (size_t k = 0; k < shown; ++k) message += "\n  " + offending[k];
     if (offending.size() > shown)
       message += "\n  ... and " + std::to_string(offending.size() - shown) + " more";
     message += "\nNarrow the plan's ranges or check the rig file's soft limits.";
-    throw PlanError(message);
+    throw PlanError(plan_file(plan), message);
   }
 
   out.points = order_for_motion(std::move(out.points), rig);

@@ -11,13 +11,19 @@
 
 #include "gonio/analysis/geometry.hpp"
 #include "gonio/protocol/rig.hpp"
+#include "gonio/protocol/toml_reader.hpp"
 
 namespace gonio::daemon {
 
-// "FILE:LINE:COL: what is wrong (what to do)", like RigError.
-class PlanError : public std::runtime_error {
+// "FILE:LINE:COL: what is wrong (what to do)", from the one TOML reader like RigError; or
+// "FILE: ..." for a plan the rig cannot run as a whole (a list of points, a point count).
+class PlanError : public protocol::TomlError {
  public:
-  using std::runtime_error::runtime_error;
+  explicit PlanError(const protocol::TomlError& error) : TomlError(error) {}
+  PlanError(const std::string& file, const std::string& problem, const std::string& advice)
+      : TomlError(file, {}, problem, advice) {}
+  // A message the planner put together (the points it cannot measure, one a line).
+  PlanError(std::string file, std::string message) : TomlError(std::move(file), std::move(message)) {}
 };
 
 struct OutgoingRange {

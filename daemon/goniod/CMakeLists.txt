@@ -1,5 +1,5 @@
 # goniod: wires the store, the devices, the run engine and the HTTP API together.
-add_library(goniod_core STATIC hardware.cpp engine.cpp api.cpp fitter.cpp)
+add_library(goniod_core STATIC hardware.cpp engine.cpp api.cpp fitter.cpp rig_checks.cpp)
 target_include_directories(goniod_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(goniod_core
   PUBLIC gonio_planner gonio_store gonio_files gonio_drivers gonio_protocol gonio_analysis PkgConfig::HTTPLIB Threads::Threads

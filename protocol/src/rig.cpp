@@ -8,6 +8,7 @@
 #include <cstdint>
 #include <cstdio>
 #include <cstdlib>
+#include <filesystem>
 #include <numbers>
 #include <sstream>
 
@@ -285,6 +286,11 @@ DetectorConfig read_instrument(const TomlTable& in) {
   return detector;
 }
 
+// Endpoint identity for the checks across tables: two spellings of one link compare equal.
+std::string same_link(AxisDriver driver, const std::string& endpoint) { return normalised_endpoint(driver, endpoint); }
+std::string same_tcp(const std::string& endpoint) { return normalised_endpoint(AxisDriver::modbus_tcp, endpoint); }
+std::string same_path(const std::string& endpoint) { return normalised_endpoint(AxisDriver::modbus_rtu, endpoint); }
+
 Rig read_rig(const TomlTable& root) {
   Rig rig;
   rig.source_name = root.file();
@@ -316,11 +322,16 @@ Rig read_rig(const TomlTable& root) {
                      std::string("axes '") + other.name + "' and '" + axis.name + "' both have role " +
                          to_string(axis.role),
                      "give each role to one axis");
-      if (other.driver == axis.driver && other.endpoint == axis.endpoint && other.unit == axis.unit)
+      if (other.driver == axis.driver && other.unit == axis.unit &&
+          same_link(other.driver, other.endpoint) == same_link(axis.driver, axis.endpoint)) {
+        const std::string spelled = other.endpoint == axis.endpoint
+                                        ? "endpoint " + axis.endpoint
+                                        : "one endpoint (" + other.endpoint + " and " + axis.endpoint + ")";
         root.fail_at(axis_places.endpoint,
-                     "axes '" + other.name + "' and '" + axis.name + "' share endpoint " + axis.endpoint +
-                         " and unit " + std::to_string(axis.unit),
+                     "axes '" + other.name + "' and '" + axis.name + "' share " + spelled + " and unit " +
+                         std::to_string(axis.unit),
                      "give each axis on one controller link its own unit id");
+      }
     }
   }
   std::vector<AxisRole> required = {AxisRole::sample_rotation, AxisRole::detector_arm};
@@ -347,10 +358,12 @@ Rig read_rig(const TomlTable& root) {
         root.table("detector", kInstrumentKeys, Required("add [detector] with transport, endpoint and ranges"));
     rig.detector = read_instrument(in);
     if (rig.detector.transport == DetectorTransport::tcp && split_host_port(rig.detector.endpoint).port != 0) {
+      const std::string detector_at = same_tcp(rig.detector.endpoint);
       for (const auto& axis : rig.axes)
-        if (axis.driver == AxisDriver::modbus_tcp && axis.endpoint == rig.detector.endpoint)
+        if (axis.driver == AxisDriver::modbus_tcp && same_link(axis.driver, axis.endpoint) == detector_at)
           in.fail("endpoint",
-                  "detector endpoint " + rig.detector.endpoint + " is also axis '" + axis.name + "'s Modbus endpoint",
+                  "detector endpoint " + rig.detector.endpoint + " is also axis '" + axis.name +
+                      "'s Modbus endpoint (" + axis.endpoint + ")",
                   "give the detector its own port");
     }
   }
@@ -366,8 +379,11 @@ Rig read_rig(const TomlTable& root) {
         Range::positive("(monitor amperes per detector ampere)"));
     const DetectorConfig& a = rig.detector;
     const DetectorConfig& b = monitor.instrument;
-    const bool any_port = b.transport == DetectorTransport::tcp && split_host_port(b.endpoint).port == 0;
-    if (a.transport == b.transport && a.endpoint == b.endpoint && !any_port)
+    const bool tcp = b.transport == DetectorTransport::tcp;
+    const bool any_port = tcp && split_host_port(b.endpoint).port == 0;
+    const auto link = [tcp](const std::string& endpoint) { return tcp ? same_tcp(endpoint) : same_path(endpoint); };
+    if (a.transport == b.transport && !any_port &&
+        (b.transport == DetectorTransport::usbtmc ? a.endpoint == b.endpoint : link(a.endpoint) == link(b.endpoint)))
       in->fail("endpoint", "the monitor's endpoint " + b.endpoint + " is the detector's",
                "the monitor is a second instrument: give it its own endpoint");
     rig.monitor = monitor;
@@ -654,5 +670,22 @@ HostPort split_host_port(const std::string& endpoint) {
   return result;
 }
 
+
+std::string normalised_endpoint(AxisDriver driver, const std::string& endpoint) {
+  if (driver == AxisDriver::modbus_rtu) return std::filesystem::path(endpoint).lexically_normal().string();
+  HostPort at;
+  try {
+    at = split_host_port(endpoint);
+  } catch (const std::invalid_argument&) {
+    return endpoint;
+  }
+  std::string host = at.host;
+  if (host.size() >= 2 && host.front() == '[' && host.back() == ']') host = host.substr(1, host.size() - 2);
+  // "host." is the same host (the root of the DNS); ASCII case does not matter in host names.
+  while (host.size() > 1 && host.back() == '.') host.pop_back();
+  std::transform(host.begin(), host.end(), host.begin(),
+                 [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
+  return host + ":" + std::to_string(at.port);
+}
 
 }  // namespace gonio::protocol

@@ -3,7 +3,7 @@ foreach(src ${GONIO_DAEMON_TESTS})
   get_filename_component(name ${src} NAME_WE)
   gonio_test(daemon_${name} SOURCES ${src} LIBS gonio_planner gonio_store gonio_files gonio_test_support SQLite::SQLite3)
   gonio_test_gonioctl_dependency(daemon_${name} ${src})
-  if(name STREQUAL "test_hardware")  # goniod's own wiring
+  if(name STREQUAL "test_hardware" OR name STREQUAL "test_rig_checks")  # goniod's own wiring and checks
     target_link_libraries(daemon_${name} PRIVATE goniod_core)
   endif()
   target_compile_definitions(daemon_${name} PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"

@@ -213,6 +213,42 @@ TEST(RigFile, TheSimulatorTableIsAcceptedUnreadAndNotWritten) {
   EXPECT_EQ(written.find("source_power"), std::string::npos) << written;
 }
 
+// One controller and unit spelled two ways, without the network or the file system: host names
+// in any case and with a trailing dot, ports with a leading zero, doubled slashes in device paths.
+TEST(RigFile, TwoSpellingsOfOneEndpointAndUnitAreRefused) {
+  const std::string tcp = replaced(replaced(example_text(), "unit = 2", "unit = 1"),
+                                   "endpoint = \"127.0.0.1:15020\"      # same", "endpoint = \"127.0.0.1.:015020\"      # same");
+  Refusal r = refusal(tcp);
+  EXPECT_EQ(r.line, line_of(tcp, "127.0.0.1.:015020"));
+  EXPECT_NE(r.message.find("axes 'sample' and 'detector' share one endpoint (127.0.0.1:15020 and 127.0.0.1.:015020) and unit 1"),
+            std::string::npos)
+      << r.message;
+  const std::string names = replaced(replaced(tcp, "127.0.0.1.:015020", "LocalHost.:15020"), "\"127.0.0.1:15020\"",
+                                     "\"localhost:15020\"");
+  EXPECT_NE(refusal(names).message.find("(localhost:15020 and LocalHost.:15020) and unit 1"), std::string::npos);
+  // Another unit on the same box is what the example does; another port is another controller.
+  EXPECT_NO_THROW(gp::parse_rig(replaced(tcp, "unit = 1\nprofile = \"gonio-default\"\nsteps_per_degree = 1000.0\nspeed = 40.0",
+                                         "unit = 2\nprofile = \"gonio-default\"\nsteps_per_degree = 1000.0\nspeed = 40.0"),
+                                "ok.toml"));
+  EXPECT_NO_THROW(gp::parse_rig(replaced(tcp, "127.0.0.1.:015020", "127.0.0.1:15021"), "ok.toml"));
+
+  EXPECT_EQ(gp::normalised_endpoint(gp::AxisDriver::modbus_tcp, "LocalHost..:0502"), "localhost:502");
+  EXPECT_EQ(gp::normalised_endpoint(gp::AxisDriver::modbus_tcp, "[::1]:502"), "::1:502");
+  EXPECT_EQ(gp::normalised_endpoint(gp::AxisDriver::modbus_rtu, "/dev//serial/./ttyUSB0"), "/dev/serial/ttyUSB0");
+  EXPECT_NE(gp::normalised_endpoint(gp::AxisDriver::modbus_rtu, "/dev/ttyUSB0"),
+            gp::normalised_endpoint(gp::AxisDriver::modbus_rtu, "/dev/ttyUSB1"));
+}
+
+// The detector on an axis's Modbus port, however the port is written.
+TEST(RigFile, TheDetectorOnAnAxisEndpointIsRefused) {
+  const std::string text = replaced(example_text(), "endpoint = \"127.0.0.1:15025\"", "endpoint = \"127.0.0.1:015020\"");
+  const Refusal r = refusal(text);
+  EXPECT_EQ(r.line, line_of(text, "127.0.0.1:015020"));
+  EXPECT_NE(r.message.find("detector endpoint 127.0.0.1:015020 is also axis 'sample's Modbus endpoint"),
+            std::string::npos)
+      << r.message;
+}
+
 // Each bad file: the place (line) and the words of the message.
 struct BadCase {
   const char* title;

@@ -186,4 +186,11 @@ struct HostPort {
 };
 HostPort split_host_port(const std::string& endpoint);
 
+// An endpoint as two spellings of one controller share it, as far as that can be told without
+// the network or the file system: for TCP the host lower-cased, without [] or trailing dots, and
+// the port as a number ("LocalHost.:0502" -> "localhost:502"); for RTU the device path lexically
+// normalised ("/dev//ttyUSB0" -> "/dev/ttyUSB0"). A malformed TCP endpoint comes back as written.
+// goniod's rig_checks also resolve host names and links.
+std::string normalised_endpoint(AxisDriver driver, const std::string& endpoint);
+
 }  // namespace gonio::protocol

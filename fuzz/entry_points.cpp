@@ -68,16 +68,6 @@ const protocol::Rig& example_rig() {
   return rig;
 }
 
-// Points expand_plan would create at most, so the fuzzer does not spend its time (or memory) on
-// valid plans of a million points; those are a benchmark question, not a parsing one.
-double plan_size_bound(const daemon::Plan& plan) {
-  double per_side = 0;
-  for (const daemon::OutgoingRange& r : plan.outgoing) per_side += (r.to - r.from) / r.step + 1;
-  for (const daemon::Refinement* ref : {&plan.near_specular, &plan.near_refraction, &plan.near_critical})
-    if (ref->half_width > 0) per_side += 2 * (2 * ref->half_width / ref->step + 1);
-  return per_side * static_cast<double>(plan.incidences.size() * plan.azimuths.size());
-}
-
 }  // namespace
 
 Outcome protocol_decoder(Bytes data) {
@@ -130,13 +120,24 @@ Outcome plan_parser(Bytes data) {
   } catch (const daemon::PlanError&) {
     return Outcome::refused;
   }
-  if (plan_size_bound(plan) > 3000) return Outcome::accepted;
+  // The planner's own count, before anything is expanded: valid plans of many points are a
+  // benchmark question, not a parsing one, so the fuzzer does not spend its time on them.
+  daemon::PointCount count;
+  try {
+    count = daemon::count_points(plan);
+  } catch (const daemon::PlanError&) {
+    return Outcome::refused;  // a step that gives no countable number of points
+  }
+  if (count.total > 3000) return Outcome::accepted;
   daemon::ExpandedPlan expanded;
   try {
     expanded = daemon::expand_plan(plan, rig);
   } catch (const daemon::PlanError&) {
     return Outcome::refused;  // unreachable or refused points: a 422, nothing moved
   }
+  // The count is what goniod refuses a plan by: it must never be below what is expanded.
+  require(expanded.points.size() + static_cast<std::size_t>(expanded.dropped_by_symmetry) <= count.total,
+          "count_points is an upper bound of the expanded points");
   // The safety promise: no point that will be measured asks an axis to leave its soft limits.
   for (const daemon::SweepPoint& p : expanded.points) {
     if (p.masked) continue;

@@ -56,7 +56,7 @@ const Names<BtdfConvention> kConventions = {{"incident", BtdfConvention::inciden
 const std::vector<std::string> kProfiles = {"gonio-default"};
 
 const std::vector<std::string> kTopLevel = {"rig",    "axis",    "forbidden", "detector", "monitor", "aperture",
-                                            "sample", "storage", "api",       "simulator"};
+                                            "sample", "storage", "api",       "planner",  "simulator"};
 const std::vector<std::string> kAxisKeys = {
     "name",        "role",         "driver",      "endpoint",      "baud",           "unit",
     "profile",     "word_order",   "steps_per_degree", "speed",    "acceleration",   "soft_limits",
@@ -444,6 +444,11 @@ Rig read_rig(const TomlTable& root) {
     if (rig.api.token_file.empty()) in->fail("token_file", "empty token_file", "give the bearer token's file");
   }
 
+  if (const auto in = root.table("planner", {"max_points"})) {
+    // Up to 10^9: beyond that one run's points alone would not fit in memory.
+    rig.planner.max_points = static_cast<std::uint64_t>(
+        in->integer("max_points", static_cast<std::int64_t>(rig.planner.max_points), IntRange{1, 1'000'000'000}));
+  }
   // [simulator] is gonio-sim's: it reads and checks the table at its start (sim_config.hpp).
   return rig;
 }
@@ -539,6 +544,7 @@ nlohmann::ordered_json rig_json(const Rig& rig) {
   j["sample"] = sample;
   j["storage"] = {{"path", rig.storage.path}};
   j["api"] = {{"listen", rig.api.listen}, {"token_file", rig.api.token_file}};
+  j["planner"] = {{"max_points", rig.planner.max_points}};
   return j;
 }
 
@@ -629,7 +635,7 @@ std::string to_toml(const Rig& rig) {
     out << "\n[[forbidden]]\n";
     write_table(out, zone);
   }
-  for (const char* table : {"detector", "monitor", "aperture", "sample", "storage", "api"}) {
+  for (const char* table : {"detector", "monitor", "aperture", "sample", "storage", "api", "planner"}) {
     if (!j.contains(table)) continue;
     out << "\n[" << table << "]\n";
     write_table(out, j[table]);

@@ -3,9 +3,13 @@
 #include <gtest/gtest.h>
 
 #include <array>
+#include <atomic>
 #include <cmath>
+#include <cstdlib>
 #include <fstream>
+#include <limits>
 #include <map>
+#include <new>
 #include <numbers>
 #include <sstream>
 
@@ -14,6 +18,27 @@
 namespace gd = gonio::daemon;
 namespace ga = gonio::analysis;
 namespace gp = gonio::protocol;
+
+// The largest single allocation since the last reset: a plan refused before its expansion never
+// asks for the memory its points would take (this binary's operator new records every request).
+namespace {
+std::atomic<std::size_t> largest_allocation{0};
+}  // namespace
+
+// The replacement pair is malloc and free; GCC sees free() on what operator new returned once it
+// inlines the two into a container and warns, wrongly for a replacement.
+#pragma GCC diagnostic push
+#pragma GCC diagnostic ignored "-Wmismatched-new-delete"
+void* operator new(std::size_t size) {
+  std::size_t seen = largest_allocation.load(std::memory_order_relaxed);
+  while (size > seen && !largest_allocation.compare_exchange_weak(seen, size, std::memory_order_relaxed)) {
+  }
+  if (void* memory = std::malloc(size == 0 ? 1 : size)) return memory;
+  throw std::bad_alloc();
+}
+void operator delete(void* memory) noexcept { std::free(memory); }
+void operator delete(void* memory, std::size_t) noexcept { std::free(memory); }
+#pragma GCC diagnostic pop
 
 namespace {
 
@@ -315,3 +340,179 @@ TEST(Plan, TheNormalDirectionIsMeasuredOncePerIncidence) {
   for (const auto& [key, n] : at_pole) EXPECT_EQ(n, 1) << "theta_i " << key.first << " rad: " << n << " points at theta_o = 0";
 }
 
+// goniod takes every incident-beam reference through the beam monitor: without [monitor] no plan
+// can run, so the plan is refused when it is submitted, not suspended at its first reference.
+TEST(Plan, ARigWithoutAMonitorRefusesEveryPlan) {
+  gp::Rig rig = example_rig();
+  rig.monitor.reset();
+  const gd::Plan plan = gd::parse_plan(kMinimal, "t.toml", rig);  // the plan itself is fine
+  const std::string expected = "t.toml: the rig file " + rig.source_name +
+                               " has no [monitor]: goniod measures every incident-beam reference through the beam "
+                               "monitor, so no plan can run on this rig (nothing has moved) (add [monitor] to the "
+                               "rig file (docs/rig-file.md) and restart goniod)";
+  try {
+    gd::check_plan_against_rig(plan, rig);
+    ADD_FAILURE() << "accepted";
+  } catch (const gd::PlanError& e) {
+    EXPECT_EQ(std::string(e.what()), expected);
+  }
+  EXPECT_EQ(refusal(kMinimal, rig), "bad.toml" + expected.substr(std::string("t.toml").size()));  // expand_plan checks first
+  EXPECT_NO_THROW(gd::check_plan_against_rig(plan, example_rig()));
+}
+
+// The count: per incidence and azimuth, each side's ranges and the refinements that apply to it.
+TEST(Plan, CountPointsIsArithmeticAndBoundsTheExpansion) {
+  const gp::Rig rig = example_rig();
+  const gd::Plan minimal = gd::parse_plan(kMinimal, "t.toml", rig);
+  EXPECT_EQ(gd::count_points(minimal).total, 9u);  // -40..40 step 10
+  EXPECT_EQ(gd::expand_plan(minimal, rig).points.size(), 9u);
+  const std::string refined = R"(
+[plan]
+name = "refined"
+[sweep]
+incidences = [0.0, 20.0, 40.0]
+sides = ["transmission", "reflection"]
+[[sweep.outgoing]]
+side = "transmission"
+from = -40.0
+to = 40.0
+step = 10.0
+[[sweep.outgoing]]
+side = "reflection"
+from = 0.0
+to = 80.0
+step = 20.0
+[sweep.refine]
+near_refraction = { half_width = 4.0, step = 1.0 }
+near_specular = { half_width = 2.0, step = 0.5 }
+near_critical = { half_width = 1.0, step = 0.5 }
+[acquisition]
+)";
+  const gd::Plan plan = gd::parse_plan(refined, "refined.toml", rig);
+  // Transmission 9 + refraction 9 + critical 2 x 5 (lit from air: wo in the glass); reflection
+  // 5 + specular 9: 42 an incidence.
+  const gd::PointCount count = gd::count_points(plan);
+  EXPECT_EQ(count.outgoing, 42u);
+  EXPECT_EQ(count.total, 3u * 42u);
+  // Lit from the glass the critical angle shows in reflection instead: the same sum here.
+  gd::Plan from_glass = plan;
+  from_glass.lit_from = ga::Medium::glass;
+  EXPECT_EQ(gd::count_points(from_glass).outgoing, 42u);
+  from_glass.sides = {ga::Lobe::transmission};
+  EXPECT_EQ(gd::count_points(from_glass).outgoing, 9u + 9u);  // no critical angle in transmission
+  // An upper bound of what expand_plan makes, for every example plan.
+  struct Example {
+    const char* rig;
+    const char* plan;
+  };
+  for (const Example& e : {Example{"single-interface", "paper"}, Example{"single-interface", "quick-normal"},
+                           Example{"out-of-plane", "full-hemisphere"}}) {
+    const gp::Rig r = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/" + e.rig + ".toml");
+    const gd::Plan p = gd::load_plan(std::string(GONIO_SOURCE_DIR) + "/plans/" + e.plan + ".toml", r);
+    const gd::ExpandedPlan expanded = gd::expand_plan(p, r);
+    const std::uint64_t made = expanded.points.size() + static_cast<std::uint64_t>(expanded.dropped_by_symmetry);
+    EXPECT_GE(gd::count_points(p).total, made) << e.plan;
+    std::printf("%s: counted %llu, expanded %llu\n", e.plan, static_cast<unsigned long long>(gd::count_points(p).total),
+                static_cast<unsigned long long>(made));
+  }
+}
+
+// The limit comes from the rig file ([planner] max_points) and the refusal names the count.
+TEST(Plan, ThePointLimitIsTheRigFiles) {
+  gp::Rig rig = example_rig();
+  rig.planner.max_points = 9;
+  EXPECT_NO_THROW(gd::expand_plan(gd::parse_plan(kMinimal, "t.toml", rig), rig));
+  rig.planner.max_points = 8;
+  EXPECT_EQ(refusal(kMinimal, rig),
+            "bad.toml: the plan asks for up to 9 points (1 incidences x 1 azimuths x 9 outgoing angles), more than "
+            "this rig's limit of 8 (nothing has moved) (use coarser steps, fewer incidences, azimuths or "
+            "refinements, or split the plan into several runs; the limit is [planner] max_points in the rig file)");
+}
+
+// A plan file of about a kilobyte that names 10^9 points (the one that once ended in bad_alloc
+// after 14.7 s named millions): refused by the count, before any of them is made.
+TEST(Plan, APlanOfABillionPointsIsRefusedBeforeItIsExpanded) {
+  const gp::Rig rig = gp::load_rig(std::string(GONIO_SOURCE_DIR) + "/rigs/out-of-plane.toml");
+  std::string text = "[plan]\nname = \"huge\"\n[sweep]\nsides = [\"transmission\"]\nincidences = [";
+  for (int i = 0; i < 40; ++i) text += (i ? "," : "") + std::to_string(i);
+  text += "]\nazimuths = [";
+  for (int i = 0; i < 30; ++i) text += (i ? "," : "") + std::to_string(5 * i);
+  text += "]\n";
+  for (int i = 0; i < 10; ++i) text += "[[sweep.outgoing]]\nside = \"transmission\"\nfrom = -90\nto = 90\nstep = 0.002\n";
+  text += "[acquisition]\n";
+  EXPECT_LT(text.size(), 1200u);
+  const gd::Plan plan = gd::parse_plan(text, "huge.toml", rig);
+  // 40 incidences x 30 azimuths x 10 ranges x (180 / 0.002 + 1) points.
+  const std::uint64_t expected = 40ull * 30ull * 10ull * 90001ull;
+  const gd::PointCount count = gd::count_points(plan);
+  EXPECT_EQ(count.total, expected);
+  EXPECT_GT(count.total, 1'000'000'000u);
+  largest_allocation = 0;
+  const std::string message = refusal(text, rig);
+  EXPECT_EQ(message.rfind("bad.toml: the plan asks for up to " + std::to_string(expected) +
+                              " points (40 incidences x 30 azimuths x 900010 outgoing angles), more than this rig's "
+                              "limit of 20000",
+                          0),
+            0u)
+      << message;
+  // Far below what even one incidence's outgoing angles would take (900010 doubles: 7.2 MB).
+  EXPECT_LT(largest_allocation.load(), std::size_t{1} << 20);
+}
+
+// A step that gives no countable number of points: zero, or a denormal that the degree to radian
+// conversion turns into zero, or one so small the count is not finite.
+TEST(Plan, AStepOfZeroOrADenormalIsRefusedNotExpanded) {
+  const gp::Rig rig = example_rig();
+  const gd::Plan minimal = gd::parse_plan(kMinimal, "t.toml", rig);
+  auto count_refusal = [](const gd::Plan& plan) -> std::string {
+    try {
+      gd::count_points(plan);
+    } catch (const gd::PlanError& e) {
+      return e.what();
+    }
+    return "";
+  };
+  gd::Plan zero = minimal;
+  zero.outgoing[0].step = 0;
+  const std::string zero_refusal = count_refusal(zero);
+  EXPECT_EQ(zero_refusal.rfind("t.toml: [[sweep.outgoing]] range 1: a step of 0.0 deg over ", 0), 0u) << zero_refusal;
+  EXPECT_NE(zero_refusal.find(" deg does not give at most 100000 steps (give a step > 0"), std::string::npos)
+      << zero_refusal;
+  gd::Plan denormal = minimal;
+  denormal.outgoing[0].step = std::numeric_limits<double>::denorm_min();
+  EXPECT_NE(count_refusal(denormal).find("range 1: a step of"), std::string::npos);
+  gd::Plan nan_step = minimal;
+  nan_step.outgoing[0].step = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_NE(count_refusal(nan_step), "");
+  gd::Plan nan_range = minimal;  // a NaN end makes every comparison false: refused, not expanded
+  nan_range.outgoing[0].from = std::numeric_limits<double>::quiet_NaN();
+  EXPECT_NE(count_refusal(nan_range).find("range 1: a step of"), std::string::npos);
+  gd::Plan infinite_range = minimal;
+  infinite_range.outgoing[0].to = std::numeric_limits<double>::infinity();
+  EXPECT_NE(count_refusal(infinite_range).find("range 1: a step of"), std::string::npos);
+  gd::Plan refinement = minimal;
+  refinement.near_refraction = {ga::deg_to_rad(2.0), 0.0};
+  EXPECT_NE(count_refusal(refinement).find("[sweep.refine] near_refraction: a step of 0.0 deg"), std::string::npos);
+  refinement.near_refraction = {std::numeric_limits<double>::quiet_NaN(), 1.0};
+  EXPECT_NE(count_refusal(refinement).find("near_refraction: half_width is not a number"), std::string::npos);
+  // From a file: 5e-324 deg passes as > 0 but is 0 rad; a range of one angle makes the 0 / 0.
+  const std::string tiny = R"(
+[plan]
+name = "t"
+[sweep]
+incidences = [30.0]
+sides = ["transmission"]
+[[sweep.outgoing]]
+side = "transmission"
+from = 10.0
+to = 10.0
+step = 5e-324
+[acquisition]
+)";
+  EXPECT_NE(refusal(tiny, rig).find("bad.toml: [[sweep.outgoing]] range 1: a step of 0.0 deg"), std::string::npos)
+      << refusal(tiny, rig);
+  // A single angle with a tiny but real step is one point.
+  gd::Plan one = minimal;
+  one.outgoing[0] = {ga::Lobe::transmission, 0.1, 0.1, 1e-300};
+  EXPECT_EQ(gd::count_points(one).total, 1u);
+}

@@ -140,6 +140,7 @@ TEST(RigFile, ExampleParsesWithItsValuesInSI) {
   EXPECT_TRUE(rig.sample.isotropic);
   EXPECT_EQ(rig.storage.path, "gonio.db");
   EXPECT_EQ(rig.api.listen, "127.0.0.1:8750");
+  EXPECT_EQ(rig.planner.max_points, 20000u);  // the default: the example has no [planner]
 }
 
 TEST(RigFile, RoundTripsThroughToToml) {
@@ -166,6 +167,7 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
                   "min_separation = 15.0\noffset = 180.0\n\n[[forbidden]]");
   text = replaced(text, "relative_noise = 0.002", "relative_noise = 0.002\nmodel = \"beckmann\"\nalpha = 0.023\neta = 1.5\nlit_from = \"glass\"");
   text = replaced(text, "transport = \"tcp\"", "transport = \"serial\"\nbaud = 9600");
+  text = replaced(text, "[storage]", "[planner]\nmax_points = 500\n\n[storage]");
   // The example has a [monitor] over TCP; this test writes its own.
   text = text.substr(0, text.find("\n# The beam monitor")) + text.substr(text.find("\n[aperture]"));
   text = replaced(text, "[aperture]", "[monitor]\ntransport = \"tcp\"\nendpoint = \"127.0.0.1:0\"\nranges = [1e-6, 1e-5]\nratio = 0.01\n\n[aperture]");
@@ -176,6 +178,7 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
   EXPECT_EQ(rig.axes[2].baud, 57600);
   EXPECT_EQ(rig.forbidden[0].kind, gp::ForbiddenKind::arm_collision);
   EXPECT_DOUBLE_EQ(rig.forbidden[0].offset, 180.0 * kDeg);
+  EXPECT_EQ(rig.planner.max_points, 500u);
   EXPECT_EQ(rig.detector.baud, 9600);
   ASSERT_TRUE(rig.monitor.has_value());
   EXPECT_DOUBLE_EQ(rig.monitor->ratio, 0.01);
@@ -211,6 +214,19 @@ TEST(RigFile, TheSimulatorTableIsAcceptedUnreadAndNotWritten) {
   const std::string written = gp::to_toml(rig);
   EXPECT_EQ(written.find("[simulator]"), std::string::npos) << written;
   EXPECT_EQ(written.find("source_power"), std::string::npos) << written;
+  EXPECT_NE(written.find("\n[planner]\nmax_points = 20000\n"), std::string::npos) << written;
+}
+
+TEST(RigFile, PlannerMaxPointsIsAnIntegerInRange) {
+  const std::string base = replaced(example_text(), "[storage]", "[planner]\nmax_points = 123\n\n[storage]");
+  EXPECT_EQ(gp::parse_rig(base, "p.toml").planner.max_points, 123u);
+  const std::string zero = replaced(base, "max_points = 123", "max_points = 0");
+  const Refusal r = refusal(zero);
+  EXPECT_EQ(r.line, line_of(zero, "max_points = 0"));
+  EXPECT_NE(r.message.find("max_points = 0 in [planner] is outside [1, 1000000000]"), std::string::npos) << r.message;
+  const std::string fractional = replaced(base, "max_points = 123", "max_points = 1e4");
+  EXPECT_NE(refusal(fractional).message.find("max_points in [planner] is a float, expected an integer"),
+            std::string::npos);
 }
 
 // One controller and unit spelled two ways, without the network or the file system: host names

@@ -200,6 +200,87 @@ Plan load_plan(const std::string& path, const gp::Rig& rig) {
   return parse_plan(text, path, rig);
 }
 
+namespace {
+
+constexpr std::uint64_t kSaturated = std::numeric_limits<std::uint64_t>::max();
+
+std::uint64_t add_saturating(std::uint64_t a, std::uint64_t b) { return a > kSaturated - b ? kSaturated : a + b; }
+std::uint64_t multiply_saturating(std::uint64_t a, std::uint64_t b) {
+  if (a == 0 || b == 0) return 0;
+  return a > kSaturated / b ? kSaturated : a * b;
+}
+
+// Steps of a grid of `extent / step` (floor, with expand_plan's 1e-9 slack), refused where the
+// quotient is not a finite number within `limit`: a step of 0, a denormal, a NaN anywhere.
+std::uint64_t bounded_steps(const Plan& plan, double extent, double step, double limit, const std::string& what) {
+  const double steps = extent / step;
+  if (!(step > 0) || !std::isfinite(steps) || steps > limit) {
+    const std::string most = std::to_string(static_cast<long long>(limit));
+    throw PlanError(plan_file(plan),
+                    what + ": a step of " + gp::format_number(rad_to_deg(step)) + " deg over " +
+                        gp::format_number(rad_to_deg(extent)) + " deg does not give at most " + most + " steps",
+                    "give a step > 0 that divides the extent into at most " + most + " steps");
+  }
+  return steps < 0 ? 0 : static_cast<std::uint64_t>(std::floor(steps + 1e-9));
+}
+
+}  // namespace
+
+PointCount count_points(const Plan& plan) {
+  const bool from_air = plan.lit_from == ga::Medium::air;
+  std::uint64_t outgoing = 0;
+  for (ga::Lobe side : plan.sides) {
+    for (std::size_t i = 0; i < plan.outgoing.size(); ++i) {
+      const OutgoingRange& r = plan.outgoing[i];
+      if (r.side != side) continue;
+      const std::uint64_t steps = bounded_steps(plan, r.to - r.from, r.step, kMaxRangeSteps,
+                                                "[[sweep.outgoing]] range " + std::to_string(i + 1));
+      // from > to expands to nothing; else the grid's points, ends included.
+      outgoing = add_saturating(outgoing, r.to - r.from < 0 ? 0 : steps + 1);
+    }
+    auto refinement = [&](const Refinement& ref, const char* name, std::uint64_t centres) {
+      if (std::isnan(ref.half_width))
+        throw PlanError(plan_file(plan), std::string("[sweep.refine] ") + name + ": half_width is not a number",
+                        "give a half_width in degrees, 0 to turn it off");
+      if (ref.half_width <= 0) return;
+      const std::uint64_t steps = bounded_steps(plan, ref.half_width, ref.step, kMaxRefinementSteps,
+                                                std::string("[sweep.refine] ") + name);
+      outgoing = add_saturating(outgoing, multiply_saturating(centres, 2 * steps + 1));
+    };
+    // As expand_plan refines: the mirror direction in reflection, the refracted one in
+    // transmission, +-theta_c wherever wo lies in the glass.
+    if (side == ga::Lobe::reflection) refinement(plan.near_specular, "near_specular", 1);
+    if (side == ga::Lobe::transmission) refinement(plan.near_refraction, "near_refraction", 1);
+    if ((side == ga::Lobe::transmission) == from_air) refinement(plan.near_critical, "near_critical", 2);
+  }
+  PointCount count;
+  count.outgoing = outgoing;
+  count.total = multiply_saturating(multiply_saturating(plan.incidences.size(), plan.azimuths.size()), outgoing);
+  return count;
+}
+
+void check_plan_against_rig(const Plan& plan, const gp::Rig& rig) {
+  // The engine takes every incident-beam reference through the monitor: without one the run
+  // would be accepted and then suspend at its first reference.
+  if (!rig.monitor)
+    throw PlanError(plan_file(plan),
+                    "the rig file " + rig.source_name +
+                        " has no [monitor]: goniod measures every incident-beam reference through the beam "
+                        "monitor, so no plan can run on this rig (nothing has moved)",
+                    "add [monitor] to the rig file (docs/rig-file.md) and restart goniod");
+  const PointCount count = count_points(plan);
+  if (count.total > rig.planner.max_points) {
+    const std::string total = std::to_string(count.total) + (count.total == kSaturated ? " or more" : "");
+    throw PlanError(plan_file(plan),
+                    "the plan asks for up to " + total + " points (" + std::to_string(plan.incidences.size()) +
+                        " incidences x " + std::to_string(plan.azimuths.size()) + " azimuths x " +
+                        std::to_string(count.outgoing) + " outgoing angles), more than this rig's limit of " +
+                        std::to_string(rig.planner.max_points) + " (nothing has moved)",
+                    "use coarser steps, fewer incidences, azimuths or refinements, or split the plan into several "
+                    "runs; the limit is [planner] max_points in the rig file");
+  }
+}
+
 double trapezoid_time(double distance, double speed, double acceleration) {
   distance = std::abs(distance);
   if (distance == 0) return 0;
@@ -314,6 +395,7 @@ std::pair<long long, long long> direction_class(double theta_i, double theta_o, 
 }  // namespace
 
 ExpandedPlan expand_plan(const Plan& plan, const gp::Rig& rig, const EstimateOptions& estimate_options) {
+  check_plan_against_rig(plan, rig);  // before any allocation that grows with the plan
   const ga::Kinematics kin = kinematics_of(rig);
   ga::InverseOptions inverse;
   inverse.limits = limits_of(rig);

@@ -4,6 +4,7 @@
 // connects; the [simulator] table is gonio-sim's to read and check.
 #pragma once
 
+#include <cstdint>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -133,6 +134,13 @@ struct ApiConfig {
   bool operator==(const ApiConfig&) const = default;
 };
 
+// [planner] (optional): bounds on what a plan may ask of this rig.
+struct PlannerConfig {
+  // Points a plan may expand to, counted before it is expanded (daemon/planner count_points).
+  std::uint64_t max_points = 20000;
+  bool operator==(const PlannerConfig&) const = default;
+};
+
 struct Rig {
   std::string name;
   Kinematics kinematics = Kinematics::in_plane;
@@ -144,6 +152,7 @@ struct Rig {
   SampleConfig sample;
   StorageConfig storage;
   ApiConfig api;
+  PlannerConfig planner;
   // [simulator] is gonio-sim's (simulators/include/gonio/sim/sim_config.hpp): parse_rig accepts
   // the table without reading it, and to_toml does not write it.
   std::string source_name;  // the file it was read from (not compared)

@@ -3,6 +3,7 @@
 #pragma once
 
 #include <algorithm>
+#include <cstdint>
 #include <optional>
 #include <stdexcept>
 #include <string>
@@ -114,8 +115,28 @@ struct ExpandedPlan {
   SweepEstimate estimate;
 };
 
-// Expands, checks and orders. Throws PlanError naming every offending point (unreachable, outside
-// a soft limit, or blocked with blocked = "refuse"); nothing has moved when it throws.
+// The points a plan asks for, counted arithmetically, before anything is expanded: for every
+// incidence and azimuth, each listed side's ranges (floor((to - from) / step) + 1 each) and the
+// refinements that apply to the side (2 floor(half_width / step) + 1 each; near_critical twice,
+// at +-theta_c). An upper bound of what expand_plan creates (duplicates and symmetry drop some),
+// saturating at UINT64_MAX. Throws PlanError for a range or refinement whose step count cannot be
+// bounded (a step of 0 or one so small that the count is not finite, or beyond 100000 steps a
+// range, 10000 each side of a refinement), which parse_plan refuses too where it can.
+struct PointCount {
+  std::uint64_t total = 0;     // incidences x azimuths x outgoing
+  std::uint64_t outgoing = 0;  // theta_o values per incidence and azimuth, every side together
+};
+PointCount count_points(const Plan& plan);
+
+// What the rig must offer before a plan is expanded (goniod runs it at submission, before any
+// motion and any big allocation): a [monitor], through which goniod measures every incident-beam
+// reference, and at most the rig file's [planner] max_points points (count_points). Throws
+// PlanError saying what to change; later checks of the plan against the rig belong here.
+void check_plan_against_rig(const Plan& plan, const protocol::Rig& rig);
+
+// Checks (check_plan_against_rig), expands and orders. Throws PlanError naming every offending
+// point (unreachable, outside a soft limit, or blocked with blocked = "refuse"); nothing has moved
+// when it throws.
 ExpandedPlan expand_plan(const Plan& plan, const protocol::Rig& rig,
                          const EstimateOptions& estimate_options = {});
 

@@ -11,6 +11,7 @@ add_library(goniod_core STATIC
   events.cpp            # the one event sequence and the live buffer
   fitter.cpp            # fits on their own thread
   http_workers.cpp      # a thread for every HTTP connection
+  rig_checks.cpp        # the rig checks that need the network or the filesystem (one controller, two spellings)
   api.cpp)              # the HTTP API
 target_include_directories(goniod_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(goniod_core

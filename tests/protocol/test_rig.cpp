@@ -140,11 +140,7 @@ TEST(RigFile, ExampleParsesWithItsValuesInSI) {
   EXPECT_TRUE(rig.sample.isotropic);
   EXPECT_EQ(rig.storage.path, "gonio.db");
   EXPECT_EQ(rig.api.listen, "127.0.0.1:8750");
-  EXPECT_DOUBLE_EQ(rig.simulator.source_power, 1e-3);
-  EXPECT_DOUBLE_EQ(rig.simulator.encoder_noise, 0.0005 * kDeg);
-  EXPECT_EQ(rig.simulator.rtu_baud, 115200);
-  EXPECT_EQ(rig.simulator.model, gp::SampleModel::ggx);
-  EXPECT_FALSE(rig.simulator.eta.has_value());
+  EXPECT_EQ(rig.planner.max_points, 20000u);  // the default: the example has no [planner]
 }
 
 TEST(RigFile, RoundTripsThroughToToml) {
@@ -171,6 +167,7 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
                   "min_separation = 15.0\noffset = 180.0\n\n[[forbidden]]");
   text = replaced(text, "relative_noise = 0.002", "relative_noise = 0.002\nmodel = \"beckmann\"\nalpha = 0.023\neta = 1.5\nlit_from = \"glass\"");
   text = replaced(text, "transport = \"tcp\"", "transport = \"serial\"\nbaud = 9600");
+  text = replaced(text, "[storage]", "[planner]\nmax_points = 500\n\n[storage]");
   // The example has a [monitor] over TCP; this test writes its own.
   text = text.substr(0, text.find("\n# The beam monitor")) + text.substr(text.find("\n[aperture]"));
   text = replaced(text, "[aperture]", "[monitor]\ntransport = \"tcp\"\nendpoint = \"127.0.0.1:0\"\nranges = [1e-6, 1e-5]\nratio = 0.01\n\n[aperture]");
@@ -181,7 +178,7 @@ TEST(RigFile, RoundTripsEveryOptionalValue) {
   EXPECT_EQ(rig.axes[2].baud, 57600);
   EXPECT_EQ(rig.forbidden[0].kind, gp::ForbiddenKind::arm_collision);
   EXPECT_DOUBLE_EQ(rig.forbidden[0].offset, 180.0 * kDeg);
-  EXPECT_EQ(rig.simulator.lit_from, gp::LitFrom::glass);
+  EXPECT_EQ(rig.planner.max_points, 500u);
   EXPECT_EQ(rig.detector.baud, 9600);
   ASSERT_TRUE(rig.monitor.has_value());
   EXPECT_DOUBLE_EQ(rig.monitor->ratio, 0.01);
@@ -206,6 +203,66 @@ TEST(RigFile, MissingFileIsARigError) {
   } catch (const gp::RigError& error) {
     EXPECT_NE(std::string(error.what()).find("is a folder"), std::string::npos) << error.what();
   }
+}
+
+// [simulator] is gonio-sim's (sim_config.hpp): goniod neither reads nor checks it, and the
+// rig goniod stores with every run has none.
+TEST(RigFile, TheSimulatorTableIsAcceptedUnreadAndNotWritten) {
+  const std::string text = replaced(example_text(), "source_power = 1.0e-3", "source_power = -1.0\nnot_a_key = 3");
+  const gp::Rig rig = gp::parse_rig(text, "with-sim.toml");
+  EXPECT_EQ(gp::to_json(rig), gp::to_json(gp::load_rig(example_path())));
+  const std::string written = gp::to_toml(rig);
+  EXPECT_EQ(written.find("[simulator]"), std::string::npos) << written;
+  EXPECT_EQ(written.find("source_power"), std::string::npos) << written;
+  EXPECT_NE(written.find("\n[planner]\nmax_points = 20000\n"), std::string::npos) << written;
+}
+
+TEST(RigFile, PlannerMaxPointsIsAnIntegerInRange) {
+  const std::string base = replaced(example_text(), "[storage]", "[planner]\nmax_points = 123\n\n[storage]");
+  EXPECT_EQ(gp::parse_rig(base, "p.toml").planner.max_points, 123u);
+  const std::string zero = replaced(base, "max_points = 123", "max_points = 0");
+  const Refusal r = refusal(zero);
+  EXPECT_EQ(r.line, line_of(zero, "max_points = 0"));
+  EXPECT_NE(r.message.find("max_points = 0 in [planner] is outside [1, 1000000000]"), std::string::npos) << r.message;
+  const std::string fractional = replaced(base, "max_points = 123", "max_points = 1e4");
+  EXPECT_NE(refusal(fractional).message.find("max_points in [planner] is a float, expected an integer"),
+            std::string::npos);
+}
+
+// One controller and unit spelled two ways, without the network or the file system: host names
+// in any case and with a trailing dot, ports with a leading zero, doubled slashes in device paths.
+TEST(RigFile, TwoSpellingsOfOneEndpointAndUnitAreRefused) {
+  const std::string tcp = replaced(replaced(example_text(), "unit = 2", "unit = 1"),
+                                   "endpoint = \"127.0.0.1:15020\"      # same", "endpoint = \"127.0.0.1.:015020\"      # same");
+  Refusal r = refusal(tcp);
+  EXPECT_EQ(r.line, line_of(tcp, "127.0.0.1.:015020"));
+  EXPECT_NE(r.message.find("axes 'sample' and 'detector' share one endpoint (127.0.0.1:15020 and 127.0.0.1.:015020) and unit 1"),
+            std::string::npos)
+      << r.message;
+  const std::string names = replaced(replaced(tcp, "127.0.0.1.:015020", "LocalHost.:15020"), "\"127.0.0.1:15020\"",
+                                     "\"localhost:15020\"");
+  EXPECT_NE(refusal(names).message.find("(localhost:15020 and LocalHost.:15020) and unit 1"), std::string::npos);
+  // Another unit on the same box is what the example does; another port is another controller.
+  EXPECT_NO_THROW(gp::parse_rig(replaced(tcp, "unit = 1\nprofile = \"gonio-default\"\nsteps_per_degree = 1000.0\nspeed = 40.0",
+                                         "unit = 2\nprofile = \"gonio-default\"\nsteps_per_degree = 1000.0\nspeed = 40.0"),
+                                "ok.toml"));
+  EXPECT_NO_THROW(gp::parse_rig(replaced(tcp, "127.0.0.1.:015020", "127.0.0.1:15021"), "ok.toml"));
+
+  EXPECT_EQ(gp::normalised_endpoint(gp::AxisDriver::modbus_tcp, "LocalHost..:0502"), "localhost:502");
+  EXPECT_EQ(gp::normalised_endpoint(gp::AxisDriver::modbus_tcp, "[::1]:502"), "::1:502");
+  EXPECT_EQ(gp::normalised_endpoint(gp::AxisDriver::modbus_rtu, "/dev//serial/./ttyUSB0"), "/dev/serial/ttyUSB0");
+  EXPECT_NE(gp::normalised_endpoint(gp::AxisDriver::modbus_rtu, "/dev/ttyUSB0"),
+            gp::normalised_endpoint(gp::AxisDriver::modbus_rtu, "/dev/ttyUSB1"));
+}
+
+// The detector on an axis's Modbus port, however the port is written.
+TEST(RigFile, TheDetectorOnAnAxisEndpointIsRefused) {
+  const std::string text = replaced(example_text(), "endpoint = \"127.0.0.1:15025\"", "endpoint = \"127.0.0.1:015020\"");
+  const Refusal r = refusal(text);
+  EXPECT_EQ(r.line, line_of(text, "127.0.0.1:015020"));
+  EXPECT_NE(r.message.find("detector endpoint 127.0.0.1:015020 is also axis 'sample's Modbus endpoint"),
+            std::string::npos)
+      << r.message;
 }
 
 // Each bad file: the place (line) and the words of the message.

@@ -31,6 +31,7 @@
 #include "gonio/protocol/rig.hpp"
 #include "gonio/protocol/version.hpp"
 #include "hardware.hpp"
+#include "rig_checks.hpp"
 #include "scheduler.hpp"
 
 #if GONIO_HAVE_SYSTEMD
@@ -179,6 +180,11 @@ int main(int argc, char** argv) {
     rig = gonio::protocol::load_rig(rig_path);
   } catch (const std::exception& e) {
     std::fprintf(stderr, "goniod: %s\n", e.what());
+    return 2;
+  }
+  // What the text alone cannot tell (host names, links to devices): before anything connects.
+  if (const std::string clash = gonio::goniod::check_distinct_controllers(rig); !clash.empty()) {
+    std::fprintf(stderr, "goniod: %s: %s\n", rig_path.c_str(), clash.c_str());
     return 2;
   }
   // Paths from the rig file are relative to the rig file (not to wherever goniod was started);

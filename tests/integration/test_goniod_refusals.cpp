@@ -68,6 +68,37 @@ TEST(GoniodRefusals, BadRigFilesExitTwoWithFileAndLineBeforeConnecting) {
   RecordProperty("bad_rigs_refused", refused);
 }
 
+// One controller spelled twice (localhost:P and 127.0.0.1:P) with one unit id: before it, the
+// detector arm's targets went to the sample controller, which ran into its limit switch. parse_rig
+// cannot tell from the text; goniod resolves the names at start and refuses, naming both axes.
+TEST(GoniodRefusals, OneControllerSpelledTwoWaysIsRefusedBeforeConnecting) {
+  RigOptions options;
+  options.start_goniod = false;
+  SimulatedRig rig(options);
+  std::string text = read_text_file(rig.rig_file());  // the served ports
+  const auto detector = text.find("name = \"detector\"");
+  ASSERT_NE(detector, std::string::npos);
+  const auto endpoint = text.find("endpoint = \"127.0.0.1:", detector);
+  ASSERT_NE(endpoint, std::string::npos);
+  text.replace(endpoint, std::string("endpoint = \"127.0.0.1:").size(), "endpoint = \"localhost:");
+  text = std::regex_replace(text, std::regex("(name = \"detector\"[^\\[]*?)unit = 2"), "$1unit = 1");
+  const std::string path = rig.dir() + "/two-spellings.toml";
+  write_text_file(path, text);
+  const std::string log = rig.dir() + "/two-spellings.log";
+  ChildProcess goniod({GONIOD_BIN, "--rig", path, "--db", rig.dir() + "/spellings.db", "--listen", "127.0.0.1:0",
+                       "--token-file", rig.token_file()},
+                      log);
+  EXPECT_FALSE(goniod.wait_for_line("{", 10000).has_value()) << read_text_file(log);
+  goniod.terminate();
+  const std::string err = read_text_file(log);
+  EXPECT_EQ(goniod.exit_code(), 2) << err;
+  EXPECT_NE(err.find("sample"), std::string::npos) << err;
+  EXPECT_NE(err.find("detector"), std::string::npos) << err;
+  EXPECT_NE(err.find("localhost"), std::string::npos) << err;
+  const auto final_line = rig.stop();
+  EXPECT_EQ(final_line.at("modbus").at("connections").get<int>(), 0) << final_line.dump();
+}
+
 struct BadPlan {
   const char* what;
   std::string body;  // the POST body, raw

@@ -196,7 +196,7 @@ Outcome modbus_status(Bytes data) {
   }
   const auto steps = static_cast<std::uint16_t>(data[5] | (data[6] << 8));
   profile.steps_per_degree = (flags & 4) ? steps / 16.0 : 1000.0;
-  if (!profile.validate().empty()) return Outcome::refused;
+  if (profile.validate()) return Outcome::refused;
 
   std::vector<std::uint16_t> block;
   for (std::size_t k = 7; k + 1 < data.size(); k += 2)

@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
+#include <stdexcept>
 
 #include "gonio/analysis/geometry.hpp"
 #include "gonio/protocol/version.hpp"
@@ -27,13 +28,13 @@ std::string states_text(const std::vector<RunState>& states) {
 
 }  // namespace
 
-std::string SchedulerOptions::validate() const {
+std::optional<std::string> SchedulerOptions::validate() const {
   if (!(time_scale > 0 && time_scale <= 1e4)) return "time scale must be in (0, 10000]";
   if (!(acquisition.poll_interval > 0)) return "poll interval must be > 0";
   if (!(acquisition.supervise_interval >= acquisition.poll_interval))
     return "supervise interval must be at least the poll interval";
   if (!(acquisition.move_timeout > 0) || !(acquisition.home_timeout > 0)) return "timeouts must be > 0";
-  return {};
+  return std::nullopt;
 }
 
 Scheduler::Scheduler(const gp::Rig& rig, Hardware& hardware, daemon::Store& store, EventLog& events,
@@ -51,7 +52,9 @@ Scheduler::Scheduler(const gp::Rig& rig, Hardware& hardware, daemon::Store& stor
       execution_(rig, hardware, store, events, control_, acquisition_, references_, [this](const RunProgress& p) {
         std::lock_guard lock(mutex_);
         status_.progress = p;
-      }) {}
+      }) {
+  if (const auto why = options_.validate()) throw std::invalid_argument("scheduler options: " + *why);
+}
 
 Scheduler::~Scheduler() { shutdown(); }
 

@@ -30,7 +30,7 @@ namespace gonio::goniod {
 struct SchedulerOptions {
   double time_scale = 1.0;  // rig seconds per wall second: 1 on hardware, gonio-sim's --time-scale
   AcquisitionOptions acquisition;
-  std::string validate() const;  // empty when valid
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // What GET /v1/status shows. Rig time is the engine's clock scaled by time_scale.

@@ -38,7 +38,7 @@ constexpr std::uint16_t firmware_version = 103;
 
 }  // namespace
 
-std::string SimAxisConfig::validate() const {
+std::optional<std::string> SimAxisConfig::validate() const {
   std::ostringstream error;
   const std::string who = "axis \"" + name + "\": ";
   if (name.empty()) error << "axis name is empty; ";
@@ -60,14 +60,15 @@ std::string SimAxisConfig::validate() const {
   if (!(home_switch_width >= 0)) error << who << "home_switch_width must be >= 0; ";
   std::string text = error.str();
   if (text.size() >= 2) text.resize(text.size() - 2);
+  if (text.empty()) return std::nullopt;
   return text;
 }
 
 SimAxis::SimAxis(SimAxisConfig config, const VirtualClock& clock, CommandLog* log,
                  FaultScript* faults)
     : config_(std::move(config)), clock_(clock), log_(log), faults_(faults) {
-  if (const std::string error = config_.validate(); !error.empty())
-    throw std::invalid_argument(error);
+  if (const auto error = config_.validate())
+    throw std::invalid_argument(*error);
   noise_state_ = config_.seed ^ (0x5851f42d4c957f2dULL * static_cast<std::uint64_t>(config_.unit));
   rest_motor_ = rest_load_ = config_.initial_position;
   t_command_ = clock_.now();

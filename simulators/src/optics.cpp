@@ -28,7 +28,7 @@ analysis::Distribution to_distribution(SampleModel model) {
   return analysis::Distribution::ggx;
 }
 
-std::string OpticsConfig::validate() const {
+std::optional<std::string> OpticsConfig::validate() const {
   if (const auto problem = analysis::validate(model)) return "sample model: " + *problem;
   if (!(sample_index >= 1.0)) return "sample index must be >= 1";
   if (const auto problem = analysis::validate(rig)) return "rig optics: " + *problem;
@@ -39,7 +39,7 @@ std::string OpticsConfig::validate() const {
   if (!(source_power > 0)) return "source power must be positive";
   if (!std::isfinite(drift_per_hour)) return "source drift must be finite";
   if (!(tolerance > 0 && tolerance < 1)) return "aperture tolerance must be in (0, 1)";
-  return "";
+  return std::nullopt;
 }
 
 OpticsConfig optics_from_rig(const protocol::Rig& rig, const SimulatorConfig& simulator, SampleModel model,
@@ -71,8 +71,8 @@ OpticsConfig optics_from_rig(const protocol::Rig& rig, const SimulatorConfig& si
 }
 
 Optics::Optics(OpticsConfig config) : config_(std::move(config)) {
-  if (const std::string problem = config_.validate(); !problem.empty())
-    throw std::invalid_argument("simulated optics: " + problem);
+  if (const auto problem = config_.validate())
+    throw std::invalid_argument("simulated optics: " + *problem);
 }
 
 double Optics::source_power(double rig_time) const {

@@ -876,7 +876,7 @@ TEST_F(StoreTest, ReadConnectionsAreReusedAndCapped) {
 
   gd::StoreOptions none;
   none.max_readers = 0;
-  EXPECT_NE(none.validate().find("max_readers"), std::string::npos);
+  EXPECT_NE(none.validate().value_or("").find("max_readers"), std::string::npos);
   EXPECT_THROW(gd::Store((dir_ / "other.db").string(), none), gd::StoreError);
   EXPECT_THROW(gd::Store(":memory:"), gd::StoreError);  // the readers could not see it
 }

@@ -360,10 +360,10 @@ TEST(SimAxis, ConfigValidationNamesTheField) {
   config.speed = 0.0;
   config.hard_min = 5.0;
   config.hard_max = 1.0;
-  const std::string error = config.validate();
+  const std::string error = config.validate().value_or("");
   EXPECT_NE(error.find("speed"), std::string::npos) << error;
   EXPECT_NE(error.find("hard_limits"), std::string::npos) << error;
   VirtualClock clock;
   EXPECT_THROW((SimAxis{config, clock}), std::invalid_argument);
-  EXPECT_EQ(quiet_config().validate(), "");
+  EXPECT_FALSE(quiet_config().validate()) << quiet_config().validate().value_or("");
 }

@@ -31,9 +31,9 @@ RunNotRunning::RunNotRunning(std::int64_t run_id, std::int64_t point_index, RunS
       run_id_(run_id),
       found_(found) {}
 
-std::string StoreOptions::validate() const {
+std::optional<std::string> StoreOptions::validate() const {
   if (max_readers < 1 || max_readers > 64) return "max_readers must be in [1, 64], not " + std::to_string(max_readers);
-  return {};
+  return std::nullopt;
 }
 
 bool StoreError::retryable() const {
@@ -456,8 +456,8 @@ int user_version(const Connection& c) {
 }  // namespace
 
 Store::Store(const std::string& path, StoreOptions options) {
-  if (const std::string why = options.validate(); !why.empty())
-    throw StoreError(StoreError::Plain{}, "store options: " + why, SQLITE_MISUSE);
+  if (const auto why = options.validate())
+    throw StoreError(StoreError::Plain{}, "store options: " + *why, SQLITE_MISUSE);
   // The readers open the file again: an in-memory or temporary database would be another one.
   if (path.empty() || path == ":memory:" || path.rfind("file:", 0) == 0)
     throw StoreError(StoreError::Plain{}, "the store needs a database file path, not '" + path + "'", SQLITE_MISUSE);

@@ -78,12 +78,12 @@ void wait_seconds(double seconds) {
 
 }  // namespace
 
-std::string ScpiDetectorOptions::validate() const {
+std::optional<std::string> ScpiDetectorOptions::validate() const {
   if (identity_prefix.empty()) return "identity_prefix is empty: set [detector].identity";
   if (!(range_settle >= 0 && range_settle < 60)) return "range_settle must be in [0, 60) s";
   if (!(timeout > 0 && timeout < 600)) return "timeout must be in (0, 600) s";
   if (max_auto_range_steps < 1) return "max_auto_range_steps must be >= 1";
-  return "";
+  return std::nullopt;
 }
 
 Result<DetectorReading> parse_reading(std::string_view reply, std::size_t range_count) {
@@ -165,8 +165,8 @@ Status ScpiDetector::check_errors(const std::string& after) {
 }
 
 Result<DetectorInfo> ScpiDetector::configure() {
-  if (const std::string problem = options_.validate(); !problem.empty())
-    return make_error(ErrorKind::invalid_argument, false, "detector options: " + problem);
+  if (const auto problem = options_.validate())
+    return make_error(ErrorKind::invalid_argument, false, "detector options: " + *problem);
   configured_ = false;
   (void)transport_->clear();
   if (options_.reset_on_configure) {

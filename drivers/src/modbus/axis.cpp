@@ -51,8 +51,8 @@ std::string ModbusAxis::where() const {
   return "unit " + std::to_string(unit_) + " (" + (link_ ? link_->name() : "no link") + ")";
 }
 
-std::string ModbusAxis::validate(const AxisSettings& s, const RegisterProfile& profile) {
-  if (auto why = profile.validate(); !why.empty()) return why;
+std::optional<std::string> ModbusAxis::validate(const AxisSettings& s, const RegisterProfile& profile) {
+  if (auto why = profile.validate()) return why;
   const double spr = profile.steps_per_radian();
   if (!(s.speed > 0.0) || !whole(s.speed * spr, 1, 4294967295.0)) {
     return "speed must be positive and at most 2^32-1 steps/s, got " + std::to_string(s.speed) +
@@ -82,7 +82,7 @@ std::string ModbusAxis::validate(const AxisSettings& s, const RegisterProfile& p
   if (!(s.in_position_window >= 0.0) || !whole(s.in_position_window * spr, 0, 65535)) {
     return "in_position_window must be 0..65535 steps, got " + degrees(s.in_position_window);
   }
-  return {};
+  return std::nullopt;
 }
 
 MovePlan ModbusAxis::plan_move(std::int32_t from, std::int32_t target, std::int32_t backlash,
@@ -113,9 +113,9 @@ Status ModbusAxis::configure(const AxisSettings& settings) {
   std::lock_guard lock(mutex_);
   if (!link_) return make_error(ErrorKind::invalid_argument, "ModbusAxis has no link");
   if (estopped_.load()) return estop_refusal("configure");
-  if (auto why = validate(settings, profile_); !why.empty()) {
+  if (auto why = validate(settings, profile_)) {
     return make_error(ErrorKind::invalid_argument,
-                      "axis settings for " + where() + ": " + why + "; fix the rig file");
+                      "axis settings for " + where() + ": " + *why + "; fix the rig file");
   }
   const double spr = profile_.steps_per_radian();
   const auto speed = static_cast<std::uint32_t>(*whole(settings.speed * spr, 1, 4294967295.0));

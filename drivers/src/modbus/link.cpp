@@ -77,7 +77,7 @@ DeviceError translate_modbus_error(int errnum, const std::string& what) {
   }
 }
 
-std::string LinkOptions::validate() const {
+std::optional<std::string> LinkOptions::validate() const {
   if (response_timeout.count() <= 0) return "response_timeout must be positive";
   if (max_retries < 0 || max_retries > 20) return "max_retries must be 0..20";
   if (max_reconnects < 0 || max_reconnects > 20) return "max_reconnects must be 0..20";
@@ -97,7 +97,7 @@ std::string LinkOptions::validate() const {
     return "urgent_connect_timeout must be 1..5000 ms, got " +
            std::to_string(urgent_connect_timeout.count()) + " ms";
   }
-  return {};
+  return std::nullopt;
 }
 
 double LinkStats::latency_quantile_upper_micros(double fraction) const {
@@ -285,7 +285,7 @@ int make_wake_fd() { return ::eventfd(0, EFD_CLOEXEC | EFD_NONBLOCK); }
 
 Result<std::shared_ptr<ModbusLink>> ModbusLink::tcp(const TcpEndpoint& endpoint,
                                                     LinkOptions options) {
-  if (auto why = options.validate(); !why.empty()) return invalid("Modbus link options: " + why);
+  if (auto why = options.validate()) return invalid("Modbus link options: " + *why);
   if (endpoint.port <= 0 || endpoint.port > 65535) {
     return invalid("Modbus TCP port must be 1..65535, got " + std::to_string(endpoint.port));
   }
@@ -310,7 +310,7 @@ Result<std::shared_ptr<ModbusLink>> ModbusLink::tcp(const TcpEndpoint& endpoint,
 
 Result<std::shared_ptr<ModbusLink>> ModbusLink::rtu(const RtuEndpoint& endpoint,
                                                     LinkOptions options) {
-  if (auto why = options.validate(); !why.empty()) return invalid("Modbus link options: " + why);
+  if (auto why = options.validate()) return invalid("Modbus link options: " + *why);
   if (endpoint.device.empty()) return invalid("Modbus RTU device path is empty");
   if (endpoint.parity != 'N' && endpoint.parity != 'E' && endpoint.parity != 'O') {
     return invalid("Modbus RTU parity must be N, E or O");

@@ -27,7 +27,7 @@ std::uint16_t RegisterProfile::poll_block_count() const {
   return static_cast<std::uint16_t>(end - poll_block_start());
 }
 
-std::string RegisterProfile::validate() const {
+std::optional<std::string> RegisterProfile::validate() const {
   if (!(steps_per_degree > 0.0) || !std::isfinite(steps_per_degree)) {
     return "profile '" + name + "': steps_per_degree must be a positive number, got " +
            std::to_string(steps_per_degree);
@@ -48,7 +48,7 @@ std::string RegisterProfile::validate() const {
   for (std::uint16_t a : {target, position, speed, acceleration, home_offset}) {
     if (a == 0xFFFF) return "profile '" + name + "': a 32-bit register cannot start at 65535";
   }
-  return {};
+  return std::nullopt;
 }
 
 std::optional<RegisterProfile> builtin_profile(std::string_view name) {

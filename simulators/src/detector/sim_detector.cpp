@@ -47,7 +47,7 @@ bool parse_number(const std::string& text, double& out) {
 
 }  // namespace
 
-std::string SimDetectorConfig::validate() const {
+std::optional<std::string> SimDetectorConfig::validate() const {
   if (full_scale.empty()) return "full_scale needs at least one range";
   for (std::size_t i = 0; i < full_scale.size(); ++i) {
     if (!(full_scale[i] > 0)) return "full_scale[" + std::to_string(i) + "] must be positive";
@@ -64,7 +64,7 @@ std::string SimDetectorConfig::validate() const {
   if (adc_bits < 4 || adc_bits > 40) return "adc_bits must be in [4, 40]";
   if (!(default_integration >= min_integration && default_integration <= max_integration))
     return "default_integration must be in [1e-6, 100] s";
-  return "";
+  return std::nullopt;
 }
 
 SimDetector::SimDetector(SimDetectorConfig config, const VirtualClock& clock, FaultScript& faults,
@@ -76,8 +76,8 @@ SimDetector::SimDetector(SimDetectorConfig config, const VirtualClock& clock, Fa
       true_current_(std::move(true_current)),
       shutter_closed_(std::move(shutter_closed)),
       rng_(seed) {
-  if (const std::string problem = config_.validate(); !problem.empty())
-    throw std::invalid_argument("simulated detector config: " + problem);
+  if (const auto problem = config_.validate())
+    throw std::invalid_argument("simulated detector config: " + *problem);
   if (config_.gains.empty()) config_.gains.assign(config_.full_scale.size(), 1.0);
   if (!true_current_) true_current_ = [] { return 0.0; };
   reset();

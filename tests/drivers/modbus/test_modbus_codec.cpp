@@ -85,17 +85,17 @@ TEST(ModbusProfile, DefaultMatchesRegisterMap) {
   // The poll reads addresses 0..5? No: STATUS..POSITION is 1..5.
   EXPECT_EQ(p->poll_block_start(), 1);
   EXPECT_EQ(p->poll_block_count(), 5);
-  EXPECT_EQ(p->validate(), "");
+  EXPECT_FALSE(p->validate()) << p->validate().value_or("");
   EXPECT_FALSE(builtin_profile("acme"));
 }
 
 TEST(ModbusProfile, RejectsFarApartStatusAndPosition) {
   RegisterProfile p;
   p.position = 300;
-  EXPECT_NE(p.validate().find("125 registers"), std::string::npos) << p.validate();
+  EXPECT_NE(p.validate().value_or("").find("125 registers"), std::string::npos) << p.validate().value_or("");
   p = RegisterProfile{};
   p.steps_per_degree = 0;
-  EXPECT_NE(p.validate().find("steps_per_degree"), std::string::npos);
+  EXPECT_NE(p.validate().value_or("").find("steps_per_degree"), std::string::npos);
 }
 
 TEST(ModbusStatus, DecodesEveryBit) {
@@ -268,19 +268,19 @@ TEST(ModbusAxisSettings, NamesWhatIsWrong) {
   s.soft_max = 1.0;
   s.backlash = 0.001;
   s.in_position_window = 0.0001;
-  EXPECT_EQ(ModbusAxis::validate(s, RegisterProfile{}), "");
+  EXPECT_FALSE(ModbusAxis::validate(s, RegisterProfile{})) << ModbusAxis::validate(s, RegisterProfile{}).value_or("");
   auto bad = s;
   bad.speed = -1;
-  EXPECT_NE(ModbusAxis::validate(bad, {}).find("speed"), std::string::npos);
+  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("speed"), std::string::npos);
   bad = s;
   bad.soft_min = 2.0;
-  EXPECT_NE(ModbusAxis::validate(bad, {}).find("soft limits"), std::string::npos);
+  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("soft limits"), std::string::npos);
   bad = s;
   bad.backlash_side = 0;
-  EXPECT_NE(ModbusAxis::validate(bad, {}).find("backlash_side"), std::string::npos);
+  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("backlash_side"), std::string::npos);
   bad = s;
   bad.in_position_window = 10.0;  // 573k steps: too big for a u16
-  EXPECT_NE(ModbusAxis::validate(bad, {}).find("in_position_window"), std::string::npos);
+  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("in_position_window"), std::string::npos);
 }
 
 TEST(ModbusLinkStats, QuantilesFromBuckets) {
@@ -293,17 +293,17 @@ TEST(ModbusLinkStats, QuantilesFromBuckets) {
 
 TEST(ModbusLinkOptions, UrgentSettingsAreChecked) {
   LinkOptions o;
-  EXPECT_EQ(o.validate(), "");
+  EXPECT_FALSE(o.validate()) << o.validate().value_or("");
   o.urgent_attempts = 0;
-  EXPECT_NE(o.validate().find("urgent_attempts must be 1..5"), std::string::npos) << o.validate();
+  EXPECT_NE(o.validate().value_or("").find("urgent_attempts must be 1..5"), std::string::npos) << o.validate().value_or("");
   o.urgent_attempts = 6;
-  EXPECT_NE(o.validate().find("got 6"), std::string::npos) << o.validate();
+  EXPECT_NE(o.validate().value_or("").find("got 6"), std::string::npos) << o.validate().value_or("");
   o.urgent_attempts = 2;
   o.urgent_response_timeout = o.response_timeout + std::chrono::milliseconds(1);
-  EXPECT_NE(o.validate().find("urgent_response_timeout"), std::string::npos) << o.validate();
+  EXPECT_NE(o.validate().value_or("").find("urgent_response_timeout"), std::string::npos) << o.validate().value_or("");
   o.urgent_response_timeout = std::chrono::milliseconds(25);
   o.urgent_connect_timeout = std::chrono::milliseconds(0);
-  EXPECT_NE(o.validate().find("urgent_connect_timeout"), std::string::npos) << o.validate();
+  EXPECT_NE(o.validate().value_or("").find("urgent_connect_timeout"), std::string::npos) << o.validate().value_or("");
   auto link = ModbusLink::tcp({"127.0.0.1", 502}, o);
   ASSERT_FALSE(link.ok());
   EXPECT_EQ(link.error().kind, ErrorKind::invalid_argument);

@@ -71,7 +71,7 @@ class ModbusAxis final : public Axis {
                             int side, std::int32_t soft_min, std::int32_t soft_max);
 
   // Settings check without I/O: empty when valid, otherwise what is wrong.
-  static std::string validate(const AxisSettings& settings, const RegisterProfile& profile);
+  static std::optional<std::string> validate(const AxisSettings& settings, const RegisterProfile& profile);
 
  private:
   enum class Leg { idle, take_up, final };

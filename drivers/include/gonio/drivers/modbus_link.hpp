@@ -15,6 +15,8 @@
 // right before the frame would go out.
 #pragma once
 
+#include <optional>
+
 #include <array>
 #include <atomic>
 #include <chrono>
@@ -73,7 +75,7 @@ struct LinkOptions {
   LogSink log;                                      // may be empty: no logs
   std::chrono::milliseconds log_window{10000};      // repeats inside it are collapsed
 
-  std::string validate() const;  // empty when valid
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // A snapshot of a link's I/O counters. Latency is per wire attempt, successful or not.

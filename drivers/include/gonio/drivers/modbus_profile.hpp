@@ -70,7 +70,7 @@ struct RegisterProfile {
   std::uint16_t poll_block_count() const;
 
   // Empty when valid; otherwise what is wrong and how to fix it.
-  std::string validate() const;
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // The built-in profiles by name ("gonio-default"); nullopt for an unknown name.

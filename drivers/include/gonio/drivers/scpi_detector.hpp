@@ -19,7 +19,7 @@ struct ScpiDetectorOptions {
   int max_auto_range_steps = 8; // re-reads after auto-range changes before giving up
   bool reset_on_configure = true;  // send *RST before identifying
 
-  std::string validate() const;  // empty when valid, else what is wrong
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // Strict parse of a READ?/DARK? reply "value,range,overload": value a finite decimal number,

@@ -15,6 +15,8 @@
 // Thread-safe: every public method takes the axis lock.
 #pragma once
 
+#include <optional>
+
 #include <cstdint>
 #include <mutex>
 #include <string>
@@ -89,7 +91,7 @@ struct SimAxisConfig {
   std::uint64_t seed = 1;           // encoder and following-error noise
 
   // Empty when usable, else what is wrong (naming the axis and the field).
-  std::string validate() const;
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // A snapshot of the axis; positions noise-free.

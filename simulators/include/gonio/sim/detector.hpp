@@ -38,7 +38,7 @@ struct SimDetectorConfig {
   double default_integration = 0.1;  // seconds, after *RST
 
   // Empty when valid, else what is wrong (e.g. "full_scale must be increasing").
-  std::string validate() const;
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // What a transport does with one reply: send it, send it without its terminator (truncated), or

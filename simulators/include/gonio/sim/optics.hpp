@@ -37,7 +37,7 @@ struct OpticsConfig {
   double tolerance = 1e-4;             // relative accuracy of the aperture average
 
   // Empty when usable, else what is wrong.
-  std::string validate() const;
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // The configuration the rig file describes (its [simulator] table: the source's power and drift),

@@ -168,7 +168,7 @@ struct StoreOptions {
   // a reader beyond the cap waits for one to come back. 16: more than goniod's HTTP threads (8)
   // plus its engine and fitter, so in practice no reader waits; each costs its page cache.
   std::size_t max_readers = 16;
-  std::string validate() const;
+  std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
 
 // The read connections now.

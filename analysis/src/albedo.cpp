@@ -85,15 +85,13 @@ struct RT {
 
 // A point of the D|m.n| sampling square in its first coordinate: u and its complement 1 - u,
 // carried separately so that the tail (u -> 1, grazing microfacets) keeps full precision.
-struct U {
-  double u, comp;
-};
+using U = UnitInterval;
 
+template <class Dist>
 class Integrator {
  public:
-  Integrator(const Microfacet<double>& model, const Vec3d& wi, double eta_i, double eta_t,
-             double tolerance)
-      : model_(model), wi_(wi), eta_i_(eta_i), eta_t_(eta_t), tol_(tolerance) {
+  Integrator(const Dist& dist, const Vec3d& wi, double eta_i, double eta_t, double tolerance)
+      : dist_(dist), wi_(wi), eta_i_(eta_i), eta_t_(eta_t), tol_(tolerance) {
     sgn_ = wi.z > 0.0 ? 1.0 : -1.0;
     // Total internal reflection about m when (wi.m)^2 < 1 - (eta_t/eta_i)^2.
     const double ratio = eta_t / eta_i;
@@ -146,56 +144,16 @@ class Integrator {
   Vec3d normal(U p, double phi) const {
     // Same transform as the walter sampler (physics.md table), from (u, 1 - u).
     const double comp = std::max(p.comp, std::numeric_limits<double>::min());  // log(0) guard
-    const double u = p.u;
-    const double alpha = model_.alpha;
-    double cos2 = 1.0, sin2 = 0.0;
-    switch (model_.distribution) {
-      case Distribution::beckmann: {
-        const double t2 = -alpha * alpha * std::log(comp);
-        cos2 = 1.0 / (1.0 + t2);
-        sin2 = t2 / (1.0 + t2);
-        break;
-      }
-      case Distribution::ggx: {
-        const double a2 = alpha * alpha;
-        const double den = comp + a2 * u;
-        cos2 = comp / den;
-        sin2 = a2 * u / den;
-        break;
-      }
-      case Distribution::phong: {
-        const double log_cos = std::log(comp) / (alpha + 2.0);
-        cos2 = std::exp(2.0 * log_cos);
-        sin2 = -std::expm1(2.0 * log_cos);
-        break;
-      }
-    }
-    const double s = std::sqrt(sin2);
-    return {s * std::cos(phi), s * std::sin(phi), std::sqrt(cos2)};
+    const Cos2Sin2 cs = dist_.d_cos_transform({p.u, comp});
+    const double s = std::sqrt(cs.sin2);
+    return {s * std::cos(phi), s * std::sin(phi), std::sqrt(cs.cos2)};
   }
 
   // The inverse of the transform along theta_m: (u, 1 - u) of a polar angle.
   U from_theta(double theta) const {
     if (theta <= 0.0) return {0.0, 1.0};
     if (theta >= kPi / 2.0) return {1.0, 0.0};
-    const double c = std::cos(theta), s = std::sin(theta);
-    const double t2 = (s * s) / (c * c);
-    const double alpha = model_.alpha;
-    switch (model_.distribution) {
-      case Distribution::beckmann: {
-        const double e = t2 / (alpha * alpha);
-        return {-std::expm1(-e), std::exp(-e)};
-      }
-      case Distribution::ggx: {
-        const double a2 = alpha * alpha;
-        return {t2 / (a2 + t2), a2 / (a2 + t2)};
-      }
-      case Distribution::phong: {
-        const double l = (alpha + 2.0) * std::log(c);
-        return {-std::expm1(l), std::exp(l)};
-      }
-    }
-    return {0.0, 1.0};
+    return dist_.d_cos_inverse(std::cos(theta), std::sin(theta));
   }
 
   // (41) weights of both branches at m: the integrand in the sampling square.
@@ -206,10 +164,10 @@ class Integrator {
     const double base = std::abs(c) / (std::abs(wi_.z) * m.z);
     const double F = fresnel_dielectric(std::abs(c), eta_i_, eta_t_);
     RT out;
-    out.R = F * G(model_, wi_, reflect(wi_, m), m) * base;
+    out.R = F * dist_.G(wi_, reflect(wi_, m), m) * base;
     if (F < 1.0) {
       if (const auto wt = refract(wi_, m, eta_i_ / eta_t_))
-        out.T = (1.0 - F) * G(model_, wi_, *wt, m) * base;
+        out.T = (1.0 - F) * dist_.G(wi_, *wt, m) * base;
     }
     return out;
   }
@@ -303,7 +261,7 @@ class Integrator {
     return total;
   }
 
-  Microfacet<double> model_;
+  Dist dist_;
   Vec3d wi_;
   double eta_i_, eta_t_, tol_;
   double sgn_ = 1.0, k0_ = 0.0;
@@ -328,8 +286,10 @@ Albedo albedo(const Microfacet<double>& model, const Vec3d& wi, double eta_i, do
     throw std::invalid_argument("albedo: wi lies in the surface plane (theta_i = 90 deg)");
   // Isotropic surface: rotate wi into the xz plane (x >= 0) so the integrand is even in phi.
   const Vec3d wi_xz{std::sqrt(sin2_theta(w)), 0.0, w.z};
-  Integrator integrator(model, wi_xz, eta_i, eta_t, tolerance);
-  return integrator.run();
+  return visit(model, [&](const auto& dist) {
+    Integrator integrator(dist, wi_xz, eta_i, eta_t, tolerance);
+    return integrator.run();
+  });
 }
 
 }  // namespace gonio::analysis

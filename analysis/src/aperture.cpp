@@ -208,9 +208,8 @@ struct Peak {
 
 std::vector<Peak> lobe_peaks(const Microfacet<double>& model, const Vec3d& v, double eta_v,
                              double eta_other) {
-  const double alpha = model.distribution == Distribution::phong
-                           ? beckmann_from_phong(model.alpha)
-                           : model.alpha;
+  // Phong's exponent as its equivalent Beckmann width.
+  const double alpha = visit(model, [](const auto& dist) { return dist.width(); });
   // Past 0.5 rad the lobe is wide anyway; the estimate only grades the first panels.
   const double tilt = std::min(alpha, 0.5);
   const Vec3d n{0.0, 0.0, 1.0};

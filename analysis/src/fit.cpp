@@ -27,12 +27,26 @@ std::string fmt_num(double x) {
   return s.str();
 }
 
+// Whether the family's parameter grows with roughness (alpha) or shrinks (Phong's exponent).
+bool parameter_is_width(Distribution d) {
+  return visit(Microfacet<double>{d, 1.0},
+               [](const auto& dist) { return std::decay_t<decltype(dist)>::parameter_is_width; });
+}
+
+// The family's parameter equivalent to a roughness width alpha (alpha itself, or Phong's
+// exponent 2 alpha^-2 - 2).
+double parameter_from_width(Distribution d, double alpha) {
+  return visit(Microfacet<double>{d, 1.0}, [&](const auto& dist) {
+    return std::decay_t<decltype(dist)>::parameter_from_width(alpha);
+  });
+}
+
 // Bounds of the fitted parameter (alpha, or Phong's exponent) in linear space.
 std::pair<double, double> alpha_bounds(Distribution d, const FitOptions& o) {
-  if (d != Distribution::phong) return {o.alpha_min, o.alpha_max};
+  if (parameter_is_width(d)) return {o.alpha_min, o.alpha_max};
   // phong_from_beckmann is negative past alpha_b = sqrt 2, so the lower exponent bound is clipped.
-  const double lo = std::max(o.phong_min_exponent, phong_from_beckmann(o.alpha_max));
-  return {lo, phong_from_beckmann(o.alpha_min)};
+  const double lo = std::max(o.phong_min_exponent, parameter_from_width(d, o.alpha_max));
+  return {lo, parameter_from_width(d, o.alpha_min)};
 }
 
 // Why a sample that would be used is unusable as data, or nullopt.
@@ -253,18 +267,6 @@ double shared_reference_sigma(const std::vector<MeasuredSample>& selected, const
 
 }  // namespace
 
-std::string to_string(Distribution distribution) {
-  switch (distribution) {
-    case Distribution::ggx:
-      return "ggx";
-    case Distribution::beckmann:
-      return "beckmann";
-    case Distribution::phong:
-      return "phong";
-  }
-  return "unknown";
-}
-
 std::optional<std::string> FitOptions::validate() const {
   if (models.empty()) return "models: empty; name at least one of ggx, beckmann, phong";
   for (std::size_t k = 0; k < models.size(); ++k)
@@ -314,7 +316,7 @@ std::vector<double> start_values(Distribution distribution, const FitOptions& o)
   const auto [lo, hi] = alpha_bounds(distribution, o);
   std::vector<double> out;
   for (double a : alphas) {
-    double v = distribution == Distribution::phong ? phong_from_beckmann(a) : a;
+    double v = parameter_from_width(distribution, a);
     v = std::clamp(v, lo, hi);
     // Clamping can merge starts (Phong below exponent lo): keep distinct ones only.
     if (std::none_of(out.begin(), out.end(),
@@ -568,7 +570,7 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   if (at_low || at_high) {
     // The lowest cost lies at or past the bound: no optimum, whatever the number says. Which end
     // tells the operator why (Phong's exponent runs opposite to roughness).
-    const bool too_rough = distribution == Distribution::phong ? at_low : at_high;
+    const bool too_rough = parameter_is_width(distribution) ? at_high : at_low;
     r.refusal = "alpha at its " + std::string(at_low ? "lower" : "upper") + " bound (" +
                 fmt_num(r.alpha) + " in [" + fmt_num(alpha_lo) + ", " + fmt_num(alpha_hi) +
                 "]): " +

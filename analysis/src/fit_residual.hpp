@@ -115,7 +115,9 @@ struct LogResidual {
     const Microfacet<T> model{distribution, exp(log_alpha[0]), G1Form::exact};
     T f;
     if (fixed_geometry) {
-      f = c == 0.0 ? T(0.0) : T(c) * G(model, wi, wo, m) * D(model, m);
+      f = c == 0.0 ? T(0.0) : visit(model, [&](const auto& dist) {
+        return T(c) * dist.G(wi, wo, m) * dist.D(m);
+      });
     } else if (rule != nullptr) {
       f = aperture_average(model, eta_i, eta_t, *rule);
     } else if (fit_eta) {

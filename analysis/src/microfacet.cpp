@@ -2,6 +2,17 @@
 
 namespace gonio::analysis {
 
+std::string to_string(Distribution distribution) {
+  return visit(Microfacet<double>{distribution, 1.0},
+               [](const auto& dist) { return std::string(dist.name); });
+}
+
+std::optional<Distribution> parse_distribution(std::string_view name) {
+  for (Distribution d : kDistributions)
+    if (name == to_string(d)) return d;
+  return std::nullopt;
+}
+
 std::optional<std::string> validate_indices(double eta_i, double eta_t) {
   if (!std::isfinite(eta_i) || !std::isfinite(eta_t)) return "refractive index is not finite";
   if (eta_i < 1.0 || eta_t < 1.0) return "refractive indices must be >= 1 (dielectric)";

@@ -11,9 +11,7 @@ namespace {
 
 constexpr double kPi = std::numbers::pi;
 constexpr double kSqrtPi = 1.7724538509055160273;
-// The largest double below 1: random numbers are in [0, 1), and 1 itself would put the
-// microfacet exactly in the surface plane.
-constexpr double kBelowOne = 1.0 - 0x1p-53;
+using detail::kBelowOne;
 
 double clamp_unit(double u) {
   if (!(u > 0.0)) return 0.0;  // also maps NaN to 0
@@ -32,36 +30,14 @@ Vec3d from_cos2_sin2(double cos2, double sin2, double u2) {
   return {sin_t * std::cos(phi), sin_t * std::sin(phi), std::sqrt(cos2)};
 }
 
-// Normals with density D(m)|m.n| (physics.md table), written with cos^2 and sin^2 so that no
-// tan or angle is formed. 1 - u1 replaces u1 in the Phong row (same distribution) so that
-// u1 = 0 is the normal for all three.
-Vec3d sample_d_cos(Distribution d, double alpha, double u1, double u2) {
+// Normals with density D(m)|m.n| (physics.md table, the type's d_cos_transform), written with
+// cos^2 and sin^2 so that no tan or angle is formed; u1 = 0 is the normal for all three. 1 - u1 is
+// exact for u1 >= 1/2, and >= 2^-53, so cos^2 > 0.
+template <class Dist>
+Vec3d sample_d_cos(const Dist& dist, double u1, double u2) {
   u1 = clamp_unit(u1);
-  double cos2 = 1.0, sin2 = 0.0;
-  switch (d) {
-    case Distribution::beckmann: {
-      const double t2 = -alpha * alpha * std::log1p(-u1);  // log1p: exact near u1 = 0
-      cos2 = 1.0 / (1.0 + t2);
-      sin2 = t2 / (1.0 + t2);
-      break;
-    }
-    case Distribution::ggx: {
-      // tan^2 = alpha^2 u1 / (1 - u1); 1 - u1 >= 2^-53, so cos^2 > 0.
-      const double a2 = alpha * alpha;
-      const double den = (1.0 - u1) + a2 * u1;
-      cos2 = (1.0 - u1) / den;
-      sin2 = a2 * u1 / den;
-      break;
-    }
-    case Distribution::phong: {
-      // cos = (1 - u1)^(1/(alpha_p + 2)); sin^2 by expm1 so exponents up to 1e10 keep it.
-      const double log_cos = std::log1p(-u1) / (alpha + 2.0);
-      cos2 = std::exp(2.0 * log_cos);
-      sin2 = -std::expm1(2.0 * log_cos);
-      break;
-    }
-  }
-  return from_cos2_sin2(cos2, sin2, u2);
+  const Cos2Sin2 cs = dist.d_cos_transform({u1, 1.0 - u1});
+  return from_cos2_sin2(cs.cos2, cs.sin2, u2);
 }
 
 // wi on the +z side: visibility from below is visibility of -wi from above, with the same m.
@@ -71,7 +47,7 @@ Vec3d upper(const Vec3d& wi) {
 
 // Heitz 2018: sample the visible hemisphere of the stretched (alpha = 1) configuration as a
 // projected disk warped toward the view, then unstretch.
-Vec3d sample_visible_ggx(double alpha, const Vec3d& wi_up, double u1, double u2) {
+Vec3d sample_visible_ggx_impl(double alpha, const Vec3d& wi_up, double u1, double u2) {
   const Vec3d vh = normalize(Vec3d{alpha * wi_up.x, alpha * wi_up.y, wi_up.z});
   const double len2 = vh.x * vh.x + vh.y * vh.y;
   const Vec3d t1 = len2 > 0.0 ? Vec3d{-vh.y, vh.x, 0.0} / std::sqrt(len2) : Vec3d{1.0, 0.0, 0.0};
@@ -127,7 +103,7 @@ double sample_beckmann_slope_x(double cos_t, double sin_t, double u1) {
   return x;
 }
 
-Vec3d sample_visible_beckmann(double alpha, const Vec3d& wi_up, double u1, double u2) {
+Vec3d sample_visible_beckmann_impl(double alpha, const Vec3d& wi_up, double u1, double u2) {
   const Vec3d v = normalize(Vec3d{alpha * wi_up.x, alpha * wi_up.y, wi_up.z});
   const double sin_t = std::sqrt(v.x * v.x + v.y * v.y);
   const double cos_t = v.z;
@@ -144,52 +120,107 @@ Vec3d sample_visible_beckmann(double alpha, const Vec3d& wi_up, double u1, doubl
   return normalize(Vec3d{-gx, -gy, 1.0});
 }
 
-Microfacet<double> exact_g1(Microfacet<double> model) {
-  model.g1_form = G1Form::exact;
-  return model;
-}
-
 bool refused(const Microfacet<double>& model, SamplingMethod method) {
   return validate(model).has_value() || sampling_supported(model.distribution, method).has_value();
 }
 
+double widening(double cos_i) { return 1.2 - 0.2 * std::sqrt(std::min(std::abs(cos_i), 1.0)); }
+
 // Density of sample_wm, assuming the combination is supported.
-double pdf_wm_unchecked(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& wm,
-                        SamplingMethod method) {
+template <class Dist>
+double pdf_wm_unchecked(const Dist& dist, const Vec3d& wi, const Vec3d& wm, SamplingMethod method) {
   if (!(wm.z > 0.0)) return 0.0;
   switch (method) {
     case SamplingMethod::walter:
-      return D(model, wm) * wm.z;
-    case SamplingMethod::walter_widened: {
-      Microfacet<double> widened = model;
-      widened.alpha = widened_alpha(model.distribution, model.alpha, wi.z);
-      return D(widened, wm) * wm.z;
-    }
-    case SamplingMethod::visible: {
-      const Vec3d v = upper(wi);
-      if (!(v.z > 0.0)) return 0.0;
-      const double vm = dot(v, wm);
-      if (!(vm > 0.0)) return 0.0;
-      return G1(exact_g1(model), v, wm) * vm * D(model, wm) / v.z;
-    }
+      return dist.D(wm) * wm.z;
+    case SamplingMethod::walter_widened:
+      return dist.widened(widening(wi.z)).D(wm) * wm.z;
+    case SamplingMethod::visible:
+      if constexpr (VisibleNormalSampler<Dist>) return dist.pdf_visible(wi, wm);
+      break;
   }
   return 0.0;
 }
 
-Vec3d sample_wm_unchecked(const Microfacet<double>& model, const Vec3d& wi, double u1, double u2,
+template <class Dist>
+Vec3d sample_wm_unchecked(const Dist& dist, const Vec3d& wi, double u1, double u2,
                           SamplingMethod method) {
   switch (method) {
     case SamplingMethod::walter:
-      return sample_d_cos(model.distribution, model.alpha, u1, u2);
+      return sample_d_cos(dist, u1, u2);
     case SamplingMethod::walter_widened:
-      return sample_d_cos(model.distribution, widened_alpha(model.distribution, model.alpha, wi.z),
-                          u1, u2);
+      return sample_d_cos(dist.widened(widening(wi.z)), u1, u2);
     case SamplingMethod::visible:
-      if (model.distribution == Distribution::ggx)
-        return sample_visible_ggx(model.alpha, upper(wi), u1, u2);
-      return sample_visible_beckmann(model.alpha, upper(wi), u1, u2);
+      if constexpr (VisibleNormalSampler<Dist>) return dist.sample_visible(upper(wi), u1, u2);
+      break;
   }
   return {0.0, 0.0, 1.0};
+}
+
+template <class Dist>
+std::optional<BsdfSample> sample_bsdf_of(const Dist& dist, const Vec3d& wi, double eta_i,
+                                         double eta_t, double u_select, double u1, double u2,
+                                         SamplingMethod method) {
+  const Vec3d wm = sample_wm_unchecked(dist, wi, u1, u2, method);
+  const double c = dot(wi, wm);
+  if (!(c * wi.z > 0.0)) return std::nullopt;  // microfacet faces away from the light
+  const double pm = pdf_wm_unchecked(dist, wi, wm, method);
+  const double F = fresnel_dielectric(std::abs(c), eta_i, eta_t);
+
+  BsdfSample s{};
+  s.reflected = u_select < F;
+  if (s.reflected) {
+    s.wo = reflect(wi, wm);
+    if (!(s.wo.z * wi.z > 0.0)) return std::nullopt;  // reflected into the surface
+    s.pdf = pm * F / (4.0 * std::abs(c));             // (14); |wo.m| = |wi.m|
+  } else {
+    if (index_matched(eta_i, eta_t)) return std::nullopt;  // straight-through delta
+    const auto wt = refract(wi, wm, eta_i / eta_t);
+    if (!wt) return std::nullopt;  // unreachable: F = 1 under total internal reflection
+    s.wo = *wt;
+    if (!(s.wo.z * wi.z < 0.0)) return std::nullopt;  // refracted back to wi's side
+    const double denom = length_squared(wi * eta_i + s.wo * eta_t);
+    s.pdf = pm * (1.0 - F) * eta_t * eta_t * std::abs(dot(s.wo, wm)) / denom;  // (17)
+  }
+  // F and the Jacobian cancel between f_s |wo.n| and the pdf (both branches):
+  // weight = |wi.m| G(wi, wo, m) D(m) / (|wi.n| p_m(m)).
+  switch (method) {
+    case SamplingMethod::walter:  // (41)
+      s.weight = std::abs(c) * dist.G(wi, s.wo, wm) / (std::abs(wi.z) * wm.z);
+      break;
+    case SamplingMethod::walter_widened:
+      s.weight = std::abs(c) * dist.G(wi, s.wo, wm) * dist.D(wm) / (std::abs(wi.z) * pm);
+      break;
+    case SamplingMethod::visible:  // G1(wo, m) for the exact Smith form
+      s.weight = dist.G(wi, s.wo, wm) / dist.exact_g1().G1(wi, wm);
+      break;
+  }
+  // Measure-zero leftovers of rounding (m at the rim, pdf underflow) carry no density.
+  if (!(s.pdf > 0.0) || !std::isfinite(s.pdf) || !std::isfinite(s.weight)) return std::nullopt;
+  return s;
+}
+
+template <class Dist>
+double pdf_bsdf_of(const Dist& dist, const Vec3d& wi, const Vec3d& wo, double eta_i, double eta_t,
+                   SamplingMethod method) {
+  if (wi.z * wo.z > 0.0) {
+    const auto h = half_vector_reflection(wi, wo);
+    if (!h) return 0.0;
+    const double c = dot(wi, *h);
+    if (!(c * wi.z > 0.0)) return 0.0;
+    const double F = fresnel_dielectric(std::abs(c), eta_i, eta_t);
+    return pdf_wm_unchecked(dist, wi, *h, method) * F / (4.0 * std::abs(dot(wo, *h)));
+  }
+  if (index_matched(eta_i, eta_t)) return 0.0;
+  const auto h = half_vector_refraction(wi, wo, eta_i, eta_t);
+  if (!h) return 0.0;
+  const double ci = dot(wi, *h), co = dot(wo, *h);
+  // Only a pair that refraction about h really produces: wi and wo each on h's facing side.
+  if (!(ci * wi.z > 0.0) || !(co * wo.z > 0.0)) return 0.0;
+  const double F = fresnel_dielectric(std::abs(ci), eta_i, eta_t);
+  if (!(F < 1.0)) return 0.0;
+  const double denom = length_squared(wi * eta_i + wo * eta_t);
+  return pdf_wm_unchecked(dist, wi, *h, method) * (1.0 - F) * eta_t * eta_t * std::abs(co) / denom;
 }
 
 }  // namespace
@@ -214,18 +245,19 @@ std::optional<SamplingMethod> parse_sampling_method(std::string_view name) {
 }
 
 std::optional<std::string> sampling_supported(Distribution d, SamplingMethod m) {
-  if (m == SamplingMethod::visible && d == Distribution::phong)
-    return "visible-normal sampling has no closed form for Phong: use --method walter or "
-           "walter-widened (or a Beckmann model with alpha_b = sqrt(2 / (alpha_p + 2)))";
-  return std::nullopt;
+  if (m != SamplingMethod::visible) return std::nullopt;
+  return visit(Microfacet<double>{d, 1.0}, [](const auto& dist) -> std::optional<std::string> {
+    using Dist = std::decay_t<decltype(dist)>;
+    if constexpr (VisibleNormalSampler<Dist>)
+      return std::nullopt;
+    else
+      return std::string(Dist::no_visible_normals);
+  });
 }
 
 double widened_alpha(Distribution d, double alpha, double cos_i) {
-  const double scale = 1.2 - 0.2 * std::sqrt(std::min(std::abs(cos_i), 1.0));
-  if (d != Distribution::phong) return scale * alpha;
-  // Widen the equivalent Beckmann width. The result can be negative (down to -0.61 for
-  // alpha_p = 0): D and its sampler stay normalised for any exponent above -2.
-  return phong_from_beckmann(scale * beckmann_from_phong(alpha));
+  return visit(Microfacet<double>{d, alpha},
+               [&](const auto& dist) { return dist.widened(widening(cos_i)).alpha; });
 }
 
 double erfc_inverse(double q) {
@@ -261,16 +293,25 @@ double erfc_inverse(double q) {
   return x;
 }
 
+namespace detail {
+Vec3d sample_visible_ggx(double alpha, const Vec3d& w_up, double u1, double u2) {
+  return sample_visible_ggx_impl(alpha, w_up, u1, u2);
+}
+Vec3d sample_visible_beckmann(double alpha, const Vec3d& w_up, double u1, double u2) {
+  return sample_visible_beckmann_impl(alpha, w_up, u1, u2);
+}
+}  // namespace detail
+
 Vec3d sample_wm(const Microfacet<double>& model, const Vec3d& wi, double u1, double u2,
                 SamplingMethod method) {
   if (refused(model, method)) return {0.0, 0.0, 1.0};
-  return sample_wm_unchecked(model, wi, u1, u2, method);
+  return visit(model, [&](const auto& dist) { return sample_wm_unchecked(dist, wi, u1, u2, method); });
 }
 
 double pdf_wm(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& wm,
               SamplingMethod method) {
   if (refused(model, method)) return 0.0;
-  return pdf_wm_unchecked(model, wi, wm, method);
+  return visit(model, [&](const auto& dist) { return pdf_wm_unchecked(dist, wi, wm, method); });
 }
 
 std::optional<BsdfSample> sample_bsdf(const Microfacet<double>& model, const Vec3d& wi,
@@ -278,67 +319,17 @@ std::optional<BsdfSample> sample_bsdf(const Microfacet<double>& model, const Vec
                                       double u2, SamplingMethod method) {
   if (refused(model, method) || validate_indices(eta_i, eta_t)) return std::nullopt;
   if (!(wi.z != 0.0)) return std::nullopt;  // in the surface plane (or NaN): nothing arrives
-  const Vec3d wm = sample_wm_unchecked(model, wi, u1, u2, method);
-  const double c = dot(wi, wm);
-  if (!(c * wi.z > 0.0)) return std::nullopt;  // microfacet faces away from the light
-  const double pm = pdf_wm_unchecked(model, wi, wm, method);
-  const double F = fresnel_dielectric(std::abs(c), eta_i, eta_t);
-
-  BsdfSample s{};
-  s.reflected = u_select < F;
-  if (s.reflected) {
-    s.wo = reflect(wi, wm);
-    if (!(s.wo.z * wi.z > 0.0)) return std::nullopt;  // reflected into the surface
-    s.pdf = pm * F / (4.0 * std::abs(c));             // (14); |wo.m| = |wi.m|
-  } else {
-    if (index_matched(eta_i, eta_t)) return std::nullopt;  // straight-through delta
-    const auto wt = refract(wi, wm, eta_i / eta_t);
-    if (!wt) return std::nullopt;  // unreachable: F = 1 under total internal reflection
-    s.wo = *wt;
-    if (!(s.wo.z * wi.z < 0.0)) return std::nullopt;  // refracted back to wi's side
-    const double denom = length_squared(wi * eta_i + s.wo * eta_t);
-    s.pdf = pm * (1.0 - F) * eta_t * eta_t * std::abs(dot(s.wo, wm)) / denom;  // (17)
-  }
-  // F and the Jacobian cancel between f_s |wo.n| and the pdf (both branches):
-  // weight = |wi.m| G(wi, wo, m) D(m) / (|wi.n| p_m(m)).
-  switch (method) {
-    case SamplingMethod::walter:  // (41)
-      s.weight = std::abs(c) * G(model, wi, s.wo, wm) / (std::abs(wi.z) * wm.z);
-      break;
-    case SamplingMethod::walter_widened:
-      s.weight = std::abs(c) * G(model, wi, s.wo, wm) * D(model, wm) / (std::abs(wi.z) * pm);
-      break;
-    case SamplingMethod::visible:  // G1(wo, m) for the exact Smith form
-      s.weight = G(model, wi, s.wo, wm) / G1(exact_g1(model), wi, wm);
-      break;
-  }
-  // Measure-zero leftovers of rounding (m at the rim, pdf underflow) carry no density.
-  if (!(s.pdf > 0.0) || !std::isfinite(s.pdf) || !std::isfinite(s.weight)) return std::nullopt;
-  return s;
+  return visit(model, [&](const auto& dist) {
+    return sample_bsdf_of(dist, wi, eta_i, eta_t, u_select, u1, u2, method);
+  });
 }
 
 double pdf_bsdf(const Microfacet<double>& model, const Vec3d& wi, const Vec3d& wo, double eta_i,
                 double eta_t, SamplingMethod method) {
   if (refused(model, method) || validate_indices(eta_i, eta_t)) return 0.0;
   if (!(wi.z != 0.0) || !(wo.z != 0.0)) return 0.0;
-  if (wi.z * wo.z > 0.0) {
-    const auto h = half_vector_reflection(wi, wo);
-    if (!h) return 0.0;
-    const double c = dot(wi, *h);
-    if (!(c * wi.z > 0.0)) return 0.0;
-    const double F = fresnel_dielectric(std::abs(c), eta_i, eta_t);
-    return pdf_wm_unchecked(model, wi, *h, method) * F / (4.0 * std::abs(dot(wo, *h)));
-  }
-  if (index_matched(eta_i, eta_t)) return 0.0;
-  const auto h = half_vector_refraction(wi, wo, eta_i, eta_t);
-  if (!h) return 0.0;
-  const double ci = dot(wi, *h), co = dot(wo, *h);
-  // Only a pair that refraction about h really produces: wi and wo each on h's facing side.
-  if (!(ci * wi.z > 0.0) || !(co * wo.z > 0.0)) return 0.0;
-  const double F = fresnel_dielectric(std::abs(ci), eta_i, eta_t);
-  if (!(F < 1.0)) return 0.0;
-  const double denom = length_squared(wi * eta_i + wo * eta_t);
-  return pdf_wm_unchecked(model, wi, *h, method) * (1.0 - F) * eta_t * eta_t * std::abs(co) / denom;
+  return visit(model,
+               [&](const auto& dist) { return pdf_bsdf_of(dist, wi, wo, eta_i, eta_t, method); });
 }
 
 }  // namespace gonio::analysis

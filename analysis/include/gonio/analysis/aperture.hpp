@@ -82,10 +82,12 @@ ApertureRule make_aperture_rule(const Microfacet<double>& model_at_start, const 
 template <class T>
 T aperture_average(const Microfacet<T>& model, double eta_i, double eta_t,
                    const ApertureRule& rule) {
-  T sum = T(0);
-  for (std::size_t k = 0; k < rule.weights.size(); ++k)
-    sum += T(rule.weights[k]) * bsdf(model, rule.wi_nodes[k], rule.wo_nodes[k], eta_i, eta_t);
-  return sum;
+  return visit(model, [&](const auto& dist) {
+    T sum = T(0);
+    for (std::size_t k = 0; k < rule.weights.size(); ++k)
+      sum += T(rule.weights[k]) * bsdf(dist, rule.wi_nodes[k], rule.wo_nodes[k], eta_i, eta_t);
+    return sum;
+  });
 }
 
 }  // namespace gonio::analysis

@@ -214,6 +214,4 @@ std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
 // Log-spaced starting values of the fitted parameter (alpha, or Phong's exponent).
 std::vector<double> start_values(Distribution distribution, const FitOptions& options);
 
-std::string to_string(Distribution distribution);
-
 }  // namespace gonio::analysis

@@ -10,6 +10,8 @@
 #include <sstream>
 #include <stdexcept>
 
+#include <Eigen/Dense>
+
 #include "fit_residual.hpp"
 
 namespace gonio::analysis {
@@ -101,6 +103,32 @@ bool cost_and_gradient(const std::vector<detail::LogResidual>& residuals, double
     gradient += r.a * r.v[0];
   }
   return std::isfinite(cost) && std::isfinite(gradient);
+}
+
+// Interior local minima of the cost over a log grid of alpha (or Phong's exponent) between the
+// bounds, spaced at most 0.1 in log (about 10 %), as linear starting values.
+std::vector<double> cost_grid_minima(const std::vector<detail::LogResidual>& residuals, double lo,
+                                     double hi) {
+  const int points = std::clamp(static_cast<int>(std::ceil((hi - lo) / 0.1)) + 1, 3, 400);
+  std::vector<double> x(static_cast<std::size_t>(points)), cost(x.size(), 0.0);
+  const double eta = 0.0, log_scale = 0.0;  // unused without fit_eta; scale 1
+  for (std::size_t i = 0; i < x.size(); ++i) {
+    x[i] = lo + (hi - lo) * static_cast<double>(i) / static_cast<double>(points - 1);
+    for (const auto& res : residuals) {
+      double r = 0.0;
+      if (!res(&x[i], &eta, &log_scale, &r)) {
+        cost[i] = std::numeric_limits<double>::infinity();
+        break;
+      }
+      cost[i] += 0.5 * r * r;
+    }
+  }
+  // Interior minima only: the starts already include the bounds' neighbourhood.
+  std::vector<double> out;
+  for (std::size_t i = 1; i + 1 < x.size(); ++i)
+    if (cost[i] < cost[i - 1] && cost[i] <= cost[i + 1] && std::isfinite(cost[i]))
+      out.push_back(std::exp(x[i]));
+  return out;
 }
 
 int polish_1d(const std::vector<detail::LogResidual>& residuals, double& x, double eta,
@@ -265,6 +293,75 @@ double shared_reference_sigma(const std::vector<MeasuredSample>& selected, const
   return std::sqrt(variance);
 }
 
+// The covariance of the free parameters (in the fit's coordinates: log alpha, eta, log scale) of
+// the M-estimator at its optimum, H^-1 M H^-1 (the sandwich, Huber 1967; White 1982), with
+//   H = sum_k [psi'(r_k) J_k J_k^T + psi(r_k) d2 r_k]   the exact Hessian of 1/2 sum rho(r_k^2),
+//   M = sum_k psi'(r_k)^2 J_k J_k^T                      (noise of unit variance in each r_k),
+// psi(r) = rho'(r^2) r, J_k = d r_k / d p of the raw residual. H is the gradient's central
+// difference (the gradient itself is exact, by Jets); M propagates each sample's stated noise
+// through the estimating equation. Where the model describes the data, H -> J^T W J and this is
+// the usual covariance; where it does not, the residuals are systematic, the r d2 r term of H is
+// not small, and the Gauss-Newton curvature J^T W J misstates the estimate's sensitivity to the
+// noise. `empirical` replaces M by sum psi(r_k)^2 J_k J_k^T (White's form, which reads the
+// systematic residuals as noise). Nullopt when H is not positive definite.
+std::optional<Eigen::MatrixXd> sandwich_covariance(const std::vector<detail::LogResidual>& residuals,
+                                                   const double* at, const std::vector<int>& free,
+                                                   const ceres::LossFunction* loss, bool empirical) {
+  using J3 = ceres::Jet<double, 3>;
+  const auto m = static_cast<Eigen::Index>(free.size());
+  struct Term {
+    double r, psi, dpsi;
+    Eigen::VectorXd J;
+  };
+  auto terms = [&](const double* p, bool& ok) {
+    std::vector<Term> out;
+    ok = true;
+    const J3 la(p[0], 0), e(p[1], 1), ls(p[2], 2);
+    for (const auto& res : residuals) {
+      const J3 rk = res.raw(&la, &e, &ls);
+      Term t{rk.a, 0.0, 0.0, Eigen::VectorXd(m)};
+      for (Eigen::Index i = 0; i < m; ++i) t.J(i) = rk.v[free[static_cast<std::size_t>(i)]];
+      double rho[3] = {rk.a * rk.a, 1.0, 0.0};
+      if (loss) loss->Evaluate(rk.a * rk.a, rho);
+      t.psi = rho[1] * rk.a;
+      t.dpsi = rho[1] + 2.0 * rk.a * rk.a * rho[2];
+      ok = ok && std::isfinite(t.r) && t.J.allFinite();
+      out.push_back(std::move(t));
+    }
+    return out;
+  };
+  auto gradient = [&](const double* p, bool& ok) {
+    Eigen::VectorXd g = Eigen::VectorXd::Zero(m);
+    for (const Term& t : terms(p, ok)) g += t.psi * t.J;
+    return g;
+  };
+  bool ok = true;
+  const std::vector<Term> at_optimum = terms(at, ok);
+  Eigen::MatrixXd meat = Eigen::MatrixXd::Zero(m, m);
+  for (const Term& t : at_optimum) {
+    const double w = empirical ? t.psi * t.psi : t.dpsi * t.dpsi;
+    meat += w * t.J * t.J.transpose();
+  }
+  Eigen::MatrixXd H(m, m);
+  for (Eigen::Index j = 0; j < m; ++j) {
+    // 1e-4 in log alpha (0.01 %), eta or log scale: the residuals are smooth there, and the
+    // difference's rounding error (~1e-12 / 1e-4) stays far below the curvature.
+    const double h = 1e-4;
+    double plus[3] = {at[0], at[1], at[2]}, minus[3] = {at[0], at[1], at[2]};
+    plus[free[static_cast<std::size_t>(j)]] += h;
+    minus[free[static_cast<std::size_t>(j)]] -= h;
+    H.col(j) = (gradient(plus, ok) - gradient(minus, ok)) / (2.0 * h);
+  }
+  if (!ok) return std::nullopt;
+  H = 0.5 * (H + H.transpose());
+  const Eigen::LLT<Eigen::MatrixXd> llt(H);
+  if (llt.info() != Eigen::Success) return std::nullopt;
+  const Eigen::MatrixXd Hinv = llt.solve(Eigen::MatrixXd::Identity(m, m));
+  Eigen::MatrixXd cov = Hinv * meat * Hinv;
+  if (!cov.allFinite()) return std::nullopt;
+  return cov;
+}
+
 }  // namespace
 
 std::optional<std::string> FitOptions::validate() const {
@@ -303,6 +400,15 @@ std::optional<std::string> FitOptions::validate() const {
     if (aperture_max_rebuilds < 1) return "aperture_max_rebuilds must be >= 1";
   }
   return std::nullopt;
+}
+
+double chi2_upper_tail(double x, double dof) {
+  if (!(dof > 0.0) || !std::isfinite(x)) return 0.0;
+  if (!(x > 0.0)) return 1.0;
+  // Wilson-Hilferty: (x / dof)^(1/3) is nearly normal, mean 1 - 2/(9 dof), variance 2/(9 dof).
+  const double v = 2.0 / (9.0 * dof);
+  const double z = (std::cbrt(x / dof) - (1.0 - v)) / std::sqrt(v);
+  return 0.5 * std::erfc(z / std::sqrt(2.0));
 }
 
 std::vector<double> start_values(Distribution distribution, const FitOptions& o) {
@@ -428,7 +534,17 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   double best_cost = std::numeric_limits<double>::infinity();
   double best[3] = {0.0, eta0, 0.0};
   ceres::Solver::Summary best_summary;
-  for (double start : start_values(distribution, o)) {
+  std::vector<double> starts = start_values(distribution, o);
+  // With alpha alone, also start from every local minimum of the cost on a log grid over the
+  // bounds. Why: data no model describes put every residual in the robust loss's tail, the cost
+  // then has several basins, and Levenberg-Marquardt's first steps from a start decades away
+  // overshoot into whichever basin lies beyond; seeds then flip between a worse and the best
+  // optimum (the seed scatter of alpha ran 10x its sigma on a GGX-Beckmann in-between truth).
+  if (k == 1) {
+    for (double start : cost_grid_minima(residuals, std::log(alpha_lo), std::log(alpha_hi)))
+      starts.push_back(start);
+  }
+  for (double start : starts) {
     log_alpha = std::log(start);
     eta = eta0;
     log_scale = 0.0;
@@ -548,8 +664,10 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
 
   // Statistics without the loss, from the same residual code in double.
   double chi2 = 0.0, log2sum = 0.0;
+  std::vector<double> abs_residuals;
   for (const auto& res : residuals) {
     const double rk = res.raw(&log_alpha, &eta, &log_scale);
+    abs_residuals.push_back(std::abs(rk));
     chi2 += rk * rk;
     const double lk = rk / res.inv_relative;
     log2sum += lk * lk;
@@ -559,6 +677,8 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   r.chi2 = chi2;
   r.reduced_chi2 = chi2 / (n - kd);
   r.residual_rms = std::sqrt(chi2 / n);
+  // 1.4826 median |r| is 1 for residuals that are the stated noise, whatever a few outliers do.
+  r.residual_scale = 1.4826 * median(abs_residuals);
   r.log_rms = std::sqrt(log2sum / n);
   r.aic = 2.0 * r.cost + 2.0 * kd;
   r.bic = 2.0 * r.cost + kd * std::log(n);
@@ -627,11 +747,41 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
         "parameters independently (fix eta or scale, or add samples)";
     return r;
   }
-  // Birge ratio on the robust cost: outliers the loss discounts must not inflate sigma.
-  const double robust_reduced = 2.0 * r.cost / (n - kd);
-  const double inflate =
-      o.inflate_sigma_by_chi2 ? std::sqrt(std::max(1.0, robust_reduced)) : 1.0;
+  // Goodness of fit on the robust cost (fit.hpp): outliers the loss discounts do not count.
+  const double dof = n - kd;
+  r.robust_reduced_chi2 = 2.0 * r.cost / dof;
+  r.reduced_chi2_bound = 1.0 + kGoodnessSigmas * std::sqrt(2.0 / dof);
+  r.p_value = chi2_upper_tail(2.0 * r.cost, dof);
+  r.describes_data = r.robust_reduced_chi2 <= r.reduced_chi2_bound;
   const std::size_t m = blocks.size();
+  r.alpha_sigma_covariance = r.alpha * std::sqrt(std::max(0.0, cov[0]));
+  double inflate = 1.0;
+  if (o.inflate_sigma_by_chi2) {
+    // The Birge ratio, as before issue 17 (whenever chi2/dof > 1), so stored settings reproduce.
+    inflate = std::sqrt(std::max(1.0, r.robust_reduced_chi2));
+    if (inflate > 1.0) r.sigma_method = "inflated";
+  } else if (!r.describes_data) {
+    std::vector<int> free{0};
+    if (o.fit_eta) free.push_back(1);
+    if (o.fit_scale) free.push_back(2);
+    const double at[3] = {log_alpha, eta, log_scale};
+    // With a robust loss the misfit left is model error (outliers are discounted): the stated
+    // noise propagated. Without one nothing tells outliers from model error: White's form,
+    // which takes the misfit as noise (fit.hpp).
+    const bool white = o.loss == LossKind::none;
+    const auto sandwich = sandwich_covariance(residuals, at, free, loss.get(), white);
+    if (!sandwich) {
+      r.refusal =
+          "the model does not describe the data (robust chi2/dof " + fmt_num(r.robust_reduced_chi2) +
+          ") and the cost's curvature at the optimum is not positive, so no honest sigma exists; "
+          "compare the other models, or check the samples";
+      return r;
+    }
+    for (std::size_t a = 0; a < m; ++a)
+      for (std::size_t b = 0; b < m; ++b)
+        cov[a * m + b] = (*sandwich)(static_cast<Eigen::Index>(a), static_cast<Eigen::Index>(b));
+    r.sigma_method = white ? "white" : "sandwich";
+  }
   auto sd = [&](std::size_t i) { return std::sqrt(std::max(0.0, cov[i * m + i])) * inflate; };
   // Delta method: sigma(alpha) = alpha sigma(log alpha); likewise for the scale.
   r.alpha_sigma = r.alpha * sd(0);
@@ -653,6 +803,26 @@ ModelFit fit_model(const std::vector<MeasuredSample>& selected, Distribution dis
   if (!(r.alpha_sigma > 0.0)) {
     r.refusal = "sigma(alpha) is zero: the residuals do not depend on alpha at the optimum";
     return r;
+  }
+  if (r.describes_data) {
+    r.goodness = "describes the data within their uncertainties (robust chi2/dof " +
+                 fmt_num(r.robust_reduced_chi2) + " <= " + fmt_num(r.reduced_chi2_bound) +
+                 ", p = " + fmt_num(r.p_value) + ")";
+  } else {
+    r.goodness = "does not describe the data within their uncertainties (robust chi2/dof " +
+                 fmt_num(r.robust_reduced_chi2) + " > " + fmt_num(r.reduced_chi2_bound) +
+                 ", p = " + fmt_num(r.p_value) +
+                 "): the surface is none of this family, or the stated sigmas are too small; " +
+                 (r.sigma_method == "sandwich"
+                      ? "sigma(alpha) " + fmt_num(r.alpha_sigma) + " is the sandwich's (the " +
+                            "covariance alone gives " + fmt_num(r.alpha_sigma_covariance) +
+                            ") and covers the noise, not the model error: see the validation"
+                  : r.sigma_method == "white"
+                      ? "without a robust loss the misfit is taken as noise: sigma(alpha) " +
+                            fmt_num(r.alpha_sigma) + " is White's sandwich (the covariance alone " +
+                            "gives " + fmt_num(r.alpha_sigma_covariance) +
+                            "); a robust loss tells outliers from model error"
+                      : "sigma(alpha) is the covariance's scaled by sqrt(chi2/dof)");
   }
   r.ok = true;
   return r;
@@ -759,16 +929,18 @@ FitReport fit(const std::vector<MeasuredSample>& samples, const FitOptions& o) {
       continue;
     }
     cmp << to_string(d) << " AIC " << fmt_num(f.aic);
-    // Goodness of fit: chi2 / dof of a model that describes the data is 1 +- sqrt(2 / dof); five
-    // of those above says the model (or the stated sigma) is wrong, whatever its alpha. On the
-    // robust cost (2 cost = chi2 without a loss), so outliers the loss discounts do not count.
-    const double dof = static_cast<double>(f.samples_used) - static_cast<double>(f.free_parameters);
-    const double spread = std::sqrt(2.0 / dof);
-    const double robust_reduced = 2.0 * f.cost / dof;
-    if (robust_reduced > 1.0 + 5.0 * spread)
-      cmp << " (robust chi2/dof " << fmt_num(robust_reduced) << ", expected 1 +- "
-          << fmt_num(spread) << ": does not describe the data within their uncertainties - a wrong model, or outliers)";
+    // Goodness of fit (ModelFit::describes_data): chi2 / dof of a model that describes the data
+    // is 1 +- sqrt(2 / dof); kGoodnessSigmas of those above says the model (or the stated sigma)
+    // is wrong, whatever its alpha.
+    if (!f.describes_data) {
+      const double dof =
+          static_cast<double>(f.samples_used) - static_cast<double>(f.free_parameters);
+      cmp << " (robust chi2/dof " << fmt_num(f.robust_reduced_chi2) << ", expected 1 +- "
+          << fmt_num(std::sqrt(2.0 / dof))
+          << ": does not describe the data within their uncertainties - a wrong model, or outliers)";
+    }
     cmp << "; ";
+    if (f.describes_data) report.any_describes_data = true;
     if (f.aic < best_aic) {
       second_aic = best_aic;
       best_aic = f.aic;
@@ -789,6 +961,27 @@ FitReport fit(const std::vector<MeasuredSample>& samples, const FitOptions& o) {
     cmp << "no model accepted";
   }
   report.comparison = cmp.str();
+  // Whether any model describes the data, not only which is least bad.
+  std::ostringstream good;
+  if (!report.best) {
+    good << "no model accepted";
+  } else if (report.any_describes_data) {
+    std::string which;
+    for (const ModelFit& f : report.fits)
+      if (f.ok && f.describes_data) which += (which.empty() ? "" : ", ") + to_string(f.distribution);
+    good << which << " describe" << (which.find(',') == std::string::npos ? "s" : "")
+         << " the data within their uncertainties (robust chi2/dof <= 1 + " << kGoodnessSigmas
+         << " sqrt(2/dof))";
+  } else {
+    const auto best = std::find_if(report.fits.begin(), report.fits.end(), [&](const ModelFit& f) {
+      return f.ok && f.distribution == *report.best;
+    });
+    good << "no model describes the data within their uncertainties: the best, "
+         << to_string(*report.best) << ", has robust chi2/dof " << fmt_num(best->robust_reduced_chi2)
+         << " (bound " << fmt_num(best->reduced_chi2_bound) << ", p = " << fmt_num(best->p_value)
+         << "); its predictions carry a model error its sigma does not include (see the validation)";
+  }
+  report.goodness = good.str();
   return report;
 }
 

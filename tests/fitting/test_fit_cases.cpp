@@ -304,7 +304,7 @@ TEST(FittingCases, WildOutliersAreDownWeighted) {
   // leave the robust chi2 well above 1: the comparison warns of a wrong model or outliers.
   EXPECT_NE(robust.report.comparison.find("outliers"), std::string::npos) << robust.report.comparison;
   // Without the robust loss the outliers pull the fit off (+4 %), but not silently: the misfit
-  // inflates its sigma (Birge ratio) to cover the error.
+  // is taken as noise (White's sandwich, fit.hpp), whose sigma covers the error.
   ASSERT_TRUE(p.ok) << p.refusal;
   EXPECT_GT(std::abs(p.alpha - 0.394), 3.0 * std::abs(f.alpha - 0.394));
   EXPECT_LT(std::abs(p.alpha - 0.394), 3.0 * p.alpha_sigma);

@@ -317,6 +317,8 @@ json to_json(const ga::FitReport& report) {
                         {"refusal", f.refusal},
                         {"alpha", f.alpha},
                         {"alpha_sigma", f.alpha_sigma},
+                        {"alpha_sigma_covariance", f.alpha_sigma_covariance},
+                        {"sigma_method", f.sigma_method},
                         {"eta", f.eta},
                         {"eta_sigma", f.eta_sigma},
                         {"scale", f.scale},
@@ -329,9 +331,15 @@ json to_json(const ga::FitReport& report) {
                         {"chi2", f.chi2},
                         {"reduced_chi2", f.reduced_chi2},
                         {"residual_rms", f.residual_rms},
+                        {"residual_scale", f.residual_scale},
                         {"log_rms", f.log_rms},
                         {"aic", f.aic},
                         {"bic", f.bic},
+                        {"robust_reduced_chi2", f.robust_reduced_chi2},
+                        {"reduced_chi2_bound", f.reduced_chi2_bound},
+                        {"p_value", f.p_value},
+                        {"describes_data", f.describes_data},
+                        {"goodness", f.goodness},
                         {"iterations", f.iterations},
                         {"iterations_total", f.iterations_total},
                         {"starts_run", f.starts_run},
@@ -347,6 +355,8 @@ json to_json(const ga::FitReport& report) {
               {"best", report.best ? json(ga::to_string(*report.best)) : json(nullptr)},
               {"best_margin", report.best_margin},
               {"comparison", report.comparison},
+              {"any_describes_data", report.any_describes_data},
+              {"goodness", report.goodness},
               {"refusal", report.refusal ? json(*report.refusal) : json(nullptr)},
               {"samples_total", report.samples_total},
               {"samples_selected", report.samples_selected},
@@ -363,6 +373,10 @@ ga::FitReport fit_report_from_json(const json& j) {
       m.refusal = f.at("refusal").get<std::string>();
       m.alpha = f.at("alpha").get<double>();
       m.alpha_sigma = f.at("alpha_sigma").get<double>();
+      // Fits stored before issue 17 have no goodness fields: their sigma was the covariance's,
+      // possibly scaled by sqrt(chi2/dof).
+      m.alpha_sigma_covariance = f.value("alpha_sigma_covariance", 0.0);
+      m.sigma_method = f.value("sigma_method", std::string());
       m.eta = f.at("eta").get<double>();
       m.eta_sigma = f.at("eta_sigma").get<double>();
       m.scale = f.at("scale").get<double>();
@@ -375,9 +389,15 @@ ga::FitReport fit_report_from_json(const json& j) {
       m.chi2 = f.at("chi2").get<double>();
       m.reduced_chi2 = f.at("reduced_chi2").get<double>();
       m.residual_rms = f.at("residual_rms").get<double>();
+      m.residual_scale = f.value("residual_scale", 0.0);
       m.log_rms = f.at("log_rms").get<double>();
       m.aic = f.at("aic").get<double>();
       m.bic = f.at("bic").get<double>();
+      m.robust_reduced_chi2 = f.value("robust_reduced_chi2", 0.0);
+      m.reduced_chi2_bound = f.value("reduced_chi2_bound", 0.0);
+      m.p_value = f.value("p_value", 0.0);
+      m.describes_data = f.value("describes_data", false);
+      m.goodness = f.value("goodness", std::string());
       m.iterations = f.at("iterations").get<int>();
       m.iterations_total = f.at("iterations_total").get<int>();
       m.starts_run = f.at("starts_run").get<int>();
@@ -404,6 +424,8 @@ ga::FitReport fit_report_from_json(const json& j) {
     if (!j.at("best").is_null()) r.best = distribution_from(j.at("best"), "best");
     r.best_margin = j.at("best_margin").get<double>();
     r.comparison = j.at("comparison").get<std::string>();
+    r.any_describes_data = j.value("any_describes_data", false);
+    r.goodness = j.value("goodness", std::string());
     if (!j.at("refusal").is_null()) r.refusal = j.at("refusal").get<std::string>();
     r.samples_total = j.at("samples_total").get<std::size_t>();
     r.samples_selected = j.at("samples_selected").get<std::size_t>();

@@ -2,9 +2,31 @@
 // way the paper did it (physics.md, "Fitting, as the paper did it"): alpha in log space within
 // bounds, residuals in log space weighted by each sample's relative uncertainty,
 //   r_k = (log f_model(wi_k, wo_k) - log f_k) / (sigma_k / f_k),
-// an optional robust loss, several starts spread over decades of alpha, the best kept, and the
-// parameter uncertainty from the covariance at the optimum. Options in, summary out (design.md
-// example 5). Pure: no I/O, threads or clocks (the times reported are Ceres Solver's own).
+// an optional robust loss, several starts spread over decades of alpha (and, with alpha alone,
+// every local minimum of the cost on a log grid), the best kept, and the parameter uncertainty at
+// the optimum. Options in, summary out (design.md example 5). Pure: no I/O, threads or clocks
+// (the times reported are Ceres Solver's own).
+//
+// Goodness of fit and an honest sigma. A model that describes the data has robust chi2/dof
+// (2 cost / (N - k)) of 1 +- sqrt(2 / (N - k)); beyond 1 + 5 sqrt(2 / (N - k)) (kGoodnessSigmas)
+// the fit says it does not describe the data (ModelFit::describes_data, ::goodness, and the
+// report's goodness line), whatever its alpha. Its alpha is then still the best of its family,
+// but the residuals are systematic and the Gauss-Newton covariance (J^T W J)^-1 misstates how the
+// estimate moves with the noise: sigma comes from the sandwich H^-1 M H^-1 instead (fit.cpp,
+// sandwich_covariance: H the exact Hessian of the robust cost, M the stated noise propagated
+// through the estimating equation). Why this one, measured on data no model describes (a
+// two-roughness mixture, a GGX-Beckmann in-between, the random walk's GGX 0.9 with multiple
+// scattering; 20 normal-incidence points, 3 % noise, 30 seeds, Cauchy loss, every family;
+// FitHonest.SigmaMatchesTheSeedScatterWhereNoModelFits), as the ratio of the reported sigma to the
+// scatter of alpha over the seeds: the sandwich 0.89-1.25; the covariance alone 0.40-1.16 (too
+// small on the rough walk truth); the covariance scaled by sqrt(chi2/dof) 2.0-8.8 (it reads the
+// systematic misfit as noise). White's empirical sandwich (the meat from the actual residuals) gave
+// 0.7-4 on the same data. The sandwich assumes the stated sigmas are right; without a robust loss
+// nothing tells outliers (extra noise) from model error, and there the fit uses White's form
+// (sigma_method "white"), which covers an outlier-induced error (GGX with 10 % of the points
+// doubled: 0.92 of the scatter, where the noise-only sandwich gave 0.14) and overstates the
+// repeatability under model error. Neither includes the model error itself: the validation rows
+// show that.
 #pragma once
 
 #include <cstddef>
@@ -24,6 +46,10 @@ class CostFunction;
 }
 
 namespace gonio::analysis {
+
+// The goodness bound: robust chi2/dof above 1 + kGoodnessSigmas sqrt(2 / dof) does not describe
+// the data.
+inline constexpr double kGoodnessSigmas = 5.0;
 
 enum class Side { reflection, transmission };
 
@@ -111,9 +137,11 @@ struct FitOptions {
   double function_tolerance = 1e-12;  // relative cost change that ends a solve
   double parameter_tolerance = 1e-10;  // relative step that ends a solve
   bool nonmonotonic_steps = false;
-  // Scale sigma by sqrt(2 cost / (N - k)) when that exceeds 1 (Birge ratio, on the robust cost):
-  // a model that does not fit to within the stated uncertainties gets an honestly larger sigma.
-  bool inflate_sigma_by_chi2 = true;
+  // For a fit that does not describe the data: false (default), sigma from the sandwich (see the
+  // top of this file); true, the covariance's sigma scaled by sqrt(2 cost / (N - k)) (the Birge
+  // ratio, on the robust cost) - the method before issue 17, measured 2-9x the seed scatter on
+  // such data; kept so that stored settings reproduce their fits.
+  bool inflate_sigma_by_chi2 = false;
 
   // Why these options are refused, or nullopt.
   std::optional<std::string> validate() const;
@@ -127,7 +155,13 @@ struct ModelFit {
   std::string refusal;
 
   double alpha = 0.0;  // alpha_b, alpha_p (Phong exponent) or alpha_g
-  double alpha_sigma = 0.0;  // standard uncertainty, from the covariance of log alpha
+  double alpha_sigma = 0.0;  // standard uncertainty (sigma_method says how it was obtained)
+  // From the covariance (J^T W J)^-1 of log alpha alone: the stated uncertainties taken as the
+  // whole story. Equal to alpha_sigma when the model describes the data.
+  double alpha_sigma_covariance = 0.0;
+  // "covariance"; "sandwich" when the model does not describe the data; "inflated" (Birge) with
+  // FitOptions::inflate_sigma_by_chi2.
+  std::string sigma_method = "covariance";
   double eta = 0.0, eta_sigma = 0.0;  // when fitted (else eta = 0)
   double scale = 1.0, scale_sigma = 0.0;  // when fitted (else 1, 0)
   // The part of scale_sigma the samples' shared references contribute (MeasuredSample::reference):
@@ -142,8 +176,21 @@ struct ModelFit {
   double chi2 = 0.0;  // sum r^2 without the loss
   double reduced_chi2 = 0.0;  // chi2 / (samples - free parameters)
   double residual_rms = 0.0;  // sqrt(mean r^2), in units of sigma
+  // Robust scale of the residuals, 1.4826 median |r| (units of sigma): about 1 when the bulk of
+  // the samples agree with the model within their sigmas, even if a few outliers do not.
+  double residual_scale = 0.0;
   double log_rms = 0.0;  // sqrt(mean (log f_model - log f)^2), unweighted
   double aic = 0.0, bic = 0.0;  // on the weighted cost 2*cost: 2c + 2k, 2c + k ln N
+
+  // Goodness of fit, on the robust cost (outliers the loss discounts do not count).
+  double robust_reduced_chi2 = 0.0;  // 2 cost / (N - k)
+  double reduced_chi2_bound = 0.0;  // 1 + kGoodnessSigmas sqrt(2 / (N - k))
+  // P(chi2 with N - k degrees of freedom >= 2 cost), by the Wilson-Hilferty cube-root normal
+  // approximation (within ~1e-3 of the exact tail for N - k >= 3); small: the model, or the
+  // stated sigma, does not describe the data.
+  double p_value = 0.0;
+  bool describes_data = false;  // robust_reduced_chi2 <= reduced_chi2_bound
+  std::string goodness;  // one sentence: the above in words, and what sigma then means
 
   int iterations = 0;  // of the best start
   int iterations_total = 0;  // over all starts
@@ -175,6 +222,10 @@ struct FitReport {
   std::optional<Distribution> best;
   double best_margin = 0.0;  // AIC of the runner-up minus the best's (0 with one accepted fit)
   std::string comparison;  // one line: AIC of each accepted model and the margin of the best
+  // Whether any accepted model describes the data within their uncertainties (ModelFit::
+  // describes_data), not only which is least bad by AIC; goodness says it in one sentence.
+  bool any_describes_data = false;
+  std::string goodness;
   std::optional<std::string> refusal;  // options or data refused as a whole
   std::size_t samples_total = 0, samples_selected = 0, samples_left_out = 0;
 };
@@ -210,6 +261,9 @@ std::unique_ptr<ceres::CostFunction> make_residual(const MeasuredSample& sample,
                                                    const ApertureRule* rule = nullptr,
                                                    LossKind loss = LossKind::none,
                                                    double loss_scale = 1.0);
+
+// P(chi2 with dof degrees of freedom >= x), Wilson-Hilferty approximation (ModelFit::p_value).
+double chi2_upper_tail(double x, double dof);
 
 // Log-spaced starting values of the fitted parameter (alpha, or Phong's exponent).
 std::vector<double> start_values(Distribution distribution, const FitOptions& options);

@@ -13,6 +13,7 @@
 #include "gonio/analysis/albedo.hpp"
 #include "gonio/analysis/aperture.hpp"
 #include "gonio/analysis/microfacet.hpp"
+#include "gonio/analysis/multiple_scattering.hpp"
 #include "gonio/analysis/sampling.hpp"
 
 namespace gonio::cli {
@@ -49,9 +50,7 @@ void add_model_options(CLI::App* cmd, ModelOptions& o) {
 // The model, or a message saying what is wrong with the arguments.
 std::optional<ga::Microfacet<double>> make_model(const ModelOptions& o, std::string& error) {
   ga::Microfacet<double> m;
-  m.distribution = o.model == "ggx"        ? ga::Distribution::ggx
-                   : o.model == "beckmann" ? ga::Distribution::beckmann
-                                           : ga::Distribution::phong;
+  m.distribution = ga::parse_distribution(o.model).value_or(ga::Distribution::ggx);  // CLI11 checked
   m.alpha = o.alpha;
   m.g1_form = o.g1 == "rational" ? ga::G1Form::rational : ga::G1Form::exact;
   if (auto why = ga::validate(m)) {
@@ -192,13 +191,54 @@ int run_sample(const ModelOptions& o, const SampleOptions& s) {
   return 0;
 }
 
-int run_albedo(const ModelOptions& o, double theta_i_deg) {
+struct AlbedoCli {
+  double theta_i = 0.0;
+  bool multiple_scattering = false;
+  long samples = 100000;
+  std::uint64_t seed = 1;
+  bool verbose = false;
+};
+
+// R,T of the random walk (multiple_scattering.hpp); with --verbose also their standard errors,
+// the single-scattering part and the mean bounce count.
+int run_albedo_walk(const ga::Microfacet<double>& model, const ModelOptions& o, const AlbedoCli& a,
+                    const ga::Vec3d& wi) {
+  if (model.g1_form != ga::G1Form::exact)
+    return fail(kBadArguments, "--multiple-scattering walks the exact Smith Lambda: drop --g1 rational");
+  ga::WalkOptions options;
+  options.walks = a.samples;
+  std::mt19937_64 rng(a.seed);
+  const ga::WalkResult r = ga::random_walk(model, wi, o.eta_i, o.eta_t, {}, options, rng);
+  if (r.walked != model.distribution)
+    std::cerr << "gonioctl: note: " << o.model << " has no visible-normal sampler; it walks as "
+              << ga::to_string(r.walked) << " alpha " << r.alpha_walked << "\n";
+  if (r.lost > 0)
+    std::cerr << "gonioctl: warning: " << r.lost << " of " << r.walks
+              << " walks were still on the surface after " << options.max_bounces
+              << " bounces; they count in neither R nor T\n";
+  print_number(r.R.value);
+  std::printf(",");
+  print_number(r.T.value);
+  if (a.verbose) {
+    for (double x : {r.R.sigma, r.T.sigma, r.R_single.value, r.T_single.value, r.mean_bounces}) {
+      std::printf(",");
+      print_number(x);
+    }
+  }
+  std::printf("\n");
+  return 0;
+}
+
+int run_albedo(const ModelOptions& o, const AlbedoCli& cli) {
   std::string error;
   const auto model = make_model(o, error);
   if (!model) return fail(kBadArguments, error);
+  const double theta_i_deg = cli.theta_i;
   if (!(theta_i_deg >= 0.0 && theta_i_deg < 90.0))
     return fail(kBadArguments, "--theta-i must be in [0, 90) degrees");
   const ga::Vec3d wi{std::sin(theta_i_deg * kDeg), 0.0, std::cos(theta_i_deg * kDeg)};
+  if (cli.multiple_scattering) return run_albedo_walk(*model, o, cli, wi);
+  if (cli.verbose) return fail(kBadArguments, "--verbose goes with --multiple-scattering");
   const ga::Albedo a = ga::albedo(*model, wi, o.eta_i, o.eta_t);
   print_number(a.R);
   std::printf(",");
@@ -249,7 +289,7 @@ void add_physics_commands(CLI::App& app, int& exit_code_out) {
   int* exit_code = &exit_code_out;
   static ModelOptions eval_o, sample_o, albedo_o, aperture_o;
   static SampleOptions sample_s;
-  static double theta_i = 0.0;
+  static AlbedoCli albedo_a;
   static ApertureCli aperture_a;
 
   auto* eval = app.add_subcommand("eval", "BSDF f_s in 1/sr for each ix,iy,iz,ox,oy,oz line on stdin");
@@ -267,8 +307,15 @@ void add_physics_commands(CLI::App& app, int& exit_code_out) {
 
   auto* albedo = app.add_subcommand("albedo", "cosine-weighted reflectance and transmittance: R,T");
   add_model_options(albedo, albedo_o);
-  albedo->add_option("--theta-i", theta_i, "incidence angle in degrees, in the eta-i medium")->required();
-  albedo->callback([exit_code] { *exit_code = run_albedo(albedo_o, theta_i); });
+  albedo->add_option("--theta-i", albedo_a.theta_i, "incidence angle in degrees, in the eta-i medium")->required();
+  albedo->add_flag("--multiple-scattering", albedo_a.multiple_scattering,
+                   "R,T of the random walk on the Smith microsurface (single and multiple scattering)");
+  albedo->add_option("--samples", albedo_a.samples, "random walks (with --multiple-scattering)")
+      ->check(CLI::Range(1L, 1000000000L));
+  albedo->add_option("--seed", albedo_a.seed, "random seed (with --multiple-scattering)");
+  albedo->add_flag("--verbose", albedo_a.verbose,
+                   "with --multiple-scattering: R,T,sigma_R,sigma_T,R_single,T_single,mean_bounces");
+  albedo->callback([exit_code] { *exit_code = run_albedo(albedo_o, albedo_a); });
 
   auto* aperture = app.add_subcommand("aperture", "BSDF averaged over the detector cone: value,evaluations");
   add_model_options(aperture, aperture_o);

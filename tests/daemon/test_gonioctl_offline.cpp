@@ -2,9 +2,12 @@
 #include <gtest/gtest.h>
 
 #include <cmath>
+#include <numbers>
+#include <random>
 #include <sstream>
 
 #include "gonio/analysis/microfacet.hpp"
+#include "gonio/analysis/multiple_scattering.hpp"
 #include "run_command.hpp"
 
 using gonio::test::run_command;
@@ -118,4 +121,47 @@ TEST(GonioctlOffline, ApertureAveragesTheNarrowLobeBelowItsPeak) {
   const auto p = csv(run_command(half).out).at(0);
   EXPECT_EQ(p[0], peak);
   EXPECT_EQ(p[1], 1.0);
+}
+
+// The multiple-scattering model's energy from outside: R,T of the random walk, the library's
+// numbers to the last bit for the same seed, R + T = 1 (a non-absorbing dielectric), and with
+// --verbose the standard errors, the single-scattering part and the mean bounce count.
+TEST(GonioctlOffline, AlbedoMultipleScatteringPrintsTheWalksEnergy) {
+  namespace ga = gonio::analysis;
+  const std::vector<std::string> args = {kBin, "albedo", "--model", "ggx", "--alpha", "0.9",
+                                         "--eta-i", "1", "--eta-t", "1.51", "--theta-i", "45",
+                                         "--multiple-scattering", "--samples", "20000", "--seed", "2"};
+  const auto plain = run_command(args);
+  ASSERT_EQ(plain.exit_code, 0) << plain.err;
+  auto verbose_args = args;
+  verbose_args.push_back("--verbose");
+  const auto verbose = run_command(verbose_args);
+  ASSERT_EQ(verbose.exit_code, 0) << verbose.err;
+  const auto rows = csv(plain.out), vrows = csv(verbose.out);
+  ASSERT_EQ(rows.size(), 1u);
+  ASSERT_EQ(rows[0].size(), 2u);
+  ASSERT_EQ(vrows.size(), 1u);
+  ASSERT_EQ(vrows[0].size(), 7u) << "R,T,sigma_R,sigma_T,R_single,T_single,mean_bounces";
+  EXPECT_NEAR(rows[0][0] + rows[0][1], 1.0, 1e-12);
+  ga::WalkOptions o;
+  o.walks = 20000;
+  std::mt19937_64 rng(2);
+  const double s = std::sin(45.0 * std::numbers::pi / 180.0), c = std::cos(45.0 * std::numbers::pi / 180.0);
+  const ga::WalkResult w = ga::random_walk({ga::Distribution::ggx, 0.9}, ga::Vec3d{s, 0, c}, 1.0, 1.51, {}, o, rng);
+  EXPECT_EQ(rows[0][0], w.R.value);
+  EXPECT_EQ(rows[0][1], w.T.value);
+  EXPECT_EQ(vrows[0][2], w.R.sigma);
+  EXPECT_EQ(vrows[0][4], w.R_single.value);
+  EXPECT_EQ(vrows[0][5], w.T_single.value);
+  // physics.md: the single-scattering model keeps 0.811 here; the walk's own first bounce 0.799.
+  EXPECT_NEAR(vrows[0][4] + vrows[0][5], 0.799, 4.0 * std::hypot(vrows[0][2], vrows[0][3]) + 1e-3);
+  EXPECT_GT(vrows[0][6], 1.0);
+
+  auto r = run_command(model_args({kBin, "albedo", "--theta-i", "30", "--verbose"}));
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find("--multiple-scattering"), std::string::npos) << r.err;
+  r = run_command({kBin, "albedo", "--model", "beckmann", "--alpha", "0.3", "--eta-i", "1", "--eta-t",
+                   "1.51", "--theta-i", "30", "--g1", "rational", "--multiple-scattering"});
+  EXPECT_EQ(r.exit_code, 2);
+  EXPECT_NE(r.err.find("exact Smith"), std::string::npos) << r.err;
 }

@@ -185,7 +185,7 @@ int density_table() {
   }
   std::printf("(step: outgoing step in deg; anti-glare: outside step / step within 3 deg of the refracted "
               "direction. rig s: measured on gonio-sim's clock, first reference to last sample; est. s: goniod's estimate;\n"
-              " sigma: the fit's reported sigma (covariance, Birge-inflated when chi2/N > 1); predicted: Fisher before the "
+              " sigma: the fit's reported sigma (covariance; the sandwich's when the model does not describe the data, fit.hpp); predicted: Fisher before the "
               "sweep; pred*Birge: predicted x sqrt(chi2/N), the prediction at the noise the fit found;\n"
               " +scale: the same fit with a free overall scale, its |error|, sigma and the scale found)\n\n");
   return failures == 0 ? 0 : 1;

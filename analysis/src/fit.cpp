@@ -106,10 +106,13 @@ bool cost_and_gradient(const std::vector<detail::LogResidual>& residuals, double
 }
 
 // Interior local minima of the cost over a log grid of alpha (or Phong's exponent) between the
-// bounds, spaced at most 0.1 in log (about 10 %), as linear starting values.
+// bounds, spaced at most kGridStep in log, as linear starting values. 0.1: at 0.25 Beckmann's
+// fits on the in-between truth flipped between basins again (seed scatter 100x sigma) and
+// tests/fitting's anti-glare point fit missed its best optimum: the basins are narrower than that.
+constexpr double kGridStep = 0.1;
 std::vector<double> cost_grid_minima(const std::vector<detail::LogResidual>& residuals, double lo,
                                      double hi) {
-  const int points = std::clamp(static_cast<int>(std::ceil((hi - lo) / 0.1)) + 1, 3, 400);
+  const int points = std::clamp(static_cast<int>(std::ceil((hi - lo) / kGridStep)) + 1, 3, 400);
   std::vector<double> x(static_cast<std::size_t>(points)), cost(x.size(), 0.0);
   const double eta = 0.0, log_scale = 0.0;  // unused without fit_eta; scale 1
   for (std::size_t i = 0; i < x.size(); ++i) {

@@ -1,8 +1,8 @@
 // The emergency stop through the whole daemon (issue 12): from POST /v1/estop to the last axis's
 // stop command on the wire, as gonio-sim records it on its rig clock (tests/support
 // estop_probe.hpp), while the paper's sweep runs: on a healthy rig, with 32 live event streams
-// open, with one Modbus link dropping half its replies (the detector arm on a link of its own),
-// and while fits run. Each row is the median and the largest of several stops; between two stops
+// open, with one Modbus link losing half its replies or half its request frames (the detector arm
+// on a link of its own), and while fits run. Each row is the median and the largest of several stops; between two stops
 // the run is resumed (goniod re-homes) and a point is measured again, so every stop lands on moving
 // axes. Aim: <= 50 ms in every case. Usage: bench_estop_daemon [--stops N] (default 5).
 #include <algorithm>
@@ -70,7 +70,7 @@ void print(const Row& r) {
   const double worst = v.empty() ? 0 : v.back();
   std::string figure = "median " + std::to_string(median * 1e3).substr(0, 6) + " ms, max " +
                        std::to_string(worst * 1e3).substr(0, 6) + " ms (" + std::to_string(v.size()) + " stops";
-  if (r.unconfirmed) figure += ", " + std::to_string(r.unconfirmed) + " unconfirmed by the dropping controller";
+  if (r.unconfirmed) figure += ", " + std::to_string(r.unconfirmed) + " with an axis not stopped at all";
   figure += ")";
   std::printf("| estop: request to the last axis's stop on the wire, %s | %s | <= 50 ms | %s |\n", r.what.c_str(),
               figure.c_str(), !v.empty() && worst <= kAimSeconds ? "PASS" : "MISS");
@@ -124,14 +124,17 @@ int main(int argc, char** argv) {
       }(), 32);
       print(measure("with 32 live event streams", rig, stops));
     }
-    {
-      char dir[] = "/tmp/gonio-bench-estop-XXXXXX";
-      if (!::mkdtemp(dir)) throw std::runtime_error("mkdtemp failed");
+    char dir[] = "/tmp/gonio-bench-estop-XXXXXX";
+    if (!::mkdtemp(dir)) throw std::runtime_error("mkdtemp failed");
+    // The sample axis's link loses half its replies (the controller carries the request out, the
+    // answer never comes) or half its request frames (nothing happens at the controller).
+    for (const auto& [what, kind] : {std::pair<const char*, const char*>{"one link losing half its replies", "modbus.lost_reply"},
+                                     {"one link losing half its request frames", "modbus.timeout"}}) {
       RigOptions dropping = options;
-      dropping.base_rig = two_link_rig(dir);
-      dropping.faults_toml = "[[fault]]\nkind = \"modbus.timeout\"\nunit = 1\nprobability = 0.5\n";
+      dropping.base_rig = gonio::test::two_link_rig(dir);
+      dropping.faults_toml = std::string("[[fault]]\nkind = \"") + kind + "\"\nunit = 1\nprobability = 0.5\n";
       SimulatedRig rig(dropping);
-      print(measure("one link dropping half its replies", rig, stops));
+      print(measure(what, rig, stops));
     }
     {
       SimulatedRig rig(options);

@@ -15,6 +15,7 @@ constexpr KindName kind_names[] = {
     {FaultKind::modbus_crc, "modbus.crc"},
     {FaultKind::modbus_exception, "modbus.exception"},
     {FaultKind::modbus_drop, "modbus.drop"},
+    {FaultKind::modbus_lost_reply, "modbus.lost_reply"},
     {FaultKind::axis_reboot, "axis.reboot"},
     {FaultKind::axis_stall, "axis.stall"},
     {FaultKind::axis_limit, "axis.limit"},
@@ -101,6 +102,7 @@ FaultSite site_of(FaultKind kind) {
     case FaultKind::modbus_crc:
     case FaultKind::modbus_exception:
     case FaultKind::modbus_drop:
+    case FaultKind::modbus_lost_reply:
       return FaultSite::modbus;
     case FaultKind::axis_reboot:
     case FaultKind::axis_stall:

@@ -112,7 +112,7 @@ Outcome handle_request(ModbusServer::Listener& l, const VirtualClock& clock, Fau
   SimAxis* axis = l.axis_for(unit);
   const bool broadcast = !l.tcp && unit == 0;  // RTU broadcast: act, never reply
   if (broadcast && !l.axes.empty()) axis = l.axes.front();
-  bool corrupt = false;
+  bool corrupt = false, lost_reply = false;
   if (!axis) {
     exception(gateway_target_failed);
   } else {
@@ -125,6 +125,7 @@ Outcome handle_request(ModbusServer::Listener& l, const VirtualClock& clock, Fau
       exception(fault->code);
     } else {
       corrupt = fault && fault->kind == FaultKind::modbus_crc;
+      lost_reply = fault && fault->kind == FaultKind::modbus_lost_reply;
       if (function == 0x03 && pdu_length == 5) {
         const int address = word_at(pdu + 1), count = word_at(pdu + 3);
         std::uint16_t values[125];
@@ -163,6 +164,7 @@ Outcome handle_request(ModbusServer::Listener& l, const VirtualClock& clock, Fau
     }
   }
   if (broadcast) return Outcome::keep;
+  if (lost_reply) return Outcome::keep;  // done, but the reply never reaches the master
   if (reply[0] & 0x80) ++l.exceptions; else ++l.replies;
 
   std::vector<std::uint8_t> frame;

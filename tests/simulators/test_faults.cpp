@@ -268,6 +268,25 @@ after = 7
   EXPECT_EQ(server.stats().faults, 4u);
 }
 
+// A lost reply: the write is carried out (the controller saw it) but the master hears nothing,
+// unlike modbus.timeout, which swallows the request itself.
+TEST(FaultsOnTheWire, ALostReplyIsCarriedOutButNotAnswered) {
+  VirtualClock clock(1000.0);
+  FaultScript script = FaultScript::parse("[[fault]]\nkind = \"modbus.lost_reply\"\nunit = 1\nafter = 1\n", "inline", 1);
+  SimAxis axis(axis_config(1), clock);
+  ModbusServer server(clock, &script);
+  const int port = server.add_tcp({&axis});
+  Client client(modbus_new_tcp("127.0.0.1", port), 1);
+  std::uint16_t words[6];
+  EXPECT_EQ(client.read(words), 6);                                    // request 1
+  EXPECT_EQ(modbus_write_register(client.ctx, reg::window, 42), -1);  // 2: done, no reply
+  EXPECT_EQ(errno, ETIMEDOUT);
+  std::uint16_t window = 0;
+  ASSERT_EQ(modbus_read_registers(client.ctx, reg::window, 1, &window), 1);
+  EXPECT_EQ(window, 42) << "the lost reply's write was not carried out";
+  EXPECT_EQ(server.stats().faults, 1u);
+}
+
 TEST(FaultsOnTheWire, RtuCrcAndTimeout) {
   VirtualClock clock(1000.0);
   FaultScript script = FaultScript::parse(

@@ -1,7 +1,7 @@
 // Scripted faults (design.md example 3). A fault script is a TOML file of [[fault]] tables:
 //
 //   [[fault]]
-//   kind = "modbus.timeout"  # see FaultKind below for every kind
+//   kind = "modbus.timeout"  # see FaultKind below for every kind (modbus.lost_reply: carried out, no reply)
 //   unit = 1                 # Modbus unit id / axis (omit: any unit); ignored for detector kinds
 //   after = 20               # the fault first fires at the (after+1)-th event of its site
 //   count = 3                # fires this many times in a row (default 1)
@@ -41,6 +41,7 @@ enum class FaultKind {
   modbus_crc,          // reply with a corrupted CRC (RTU) / garbled frame (TCP)
   modbus_exception,    // exception reply with `code`
   modbus_drop,         // TCP connection closed by the server
+  modbus_lost_reply,   // the request is carried out, its reply is lost (the master times out)
   axis_reboot,         // controller reboots mid-move: position and homing lost
   axis_stall,          // the motor stalls mid-move: stall fault bit, axis stops
   axis_limit,          // a hard limit switch trips mid-move

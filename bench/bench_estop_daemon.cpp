@@ -93,15 +93,6 @@ Row measure(const std::string& what, SimulatedRig& rig, int stops, const std::fu
   return row;
 }
 
-std::string two_link_rig(const std::string& dir) {
-  std::string text = gonio::test::read_text_file(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
-  const auto second = text.find("endpoint", text.find("name = \"detector\""));
-  const auto quote = text.find('"', second);
-  text.replace(quote + 1, text.find('"', quote + 1) - quote - 1, "127.0.0.2:0");
-  const std::string path = dir + "/two-links.toml";
-  gonio::test::write_text_file(path, text);
-  return path;
-}
 
 }  // namespace
 
@@ -128,7 +119,7 @@ int main(int argc, char** argv) {
       char dir[] = "/tmp/gonio-bench-estop-XXXXXX";
       if (!::mkdtemp(dir)) throw std::runtime_error("mkdtemp failed");
       RigOptions dropping = options;
-      dropping.base_rig = two_link_rig(dir);
+      dropping.base_rig = gonio::test::two_link_rig(dir);
       dropping.faults_toml = "[[fault]]\nkind = \"modbus.timeout\"\nunit = 1\nprobability = 0.5\n";
       SimulatedRig rig(dropping);
       print(measure("one link dropping half its replies", rig, stops));

@@ -113,17 +113,6 @@ TEST(EstopPaths, AFitRunningAlongsideDoesNotDelayIt) {
 
 // The detector arm on a controller of its own (a second Modbus TCP link), the sample axis's link
 // dead from its 60th request on: every request to it times out and is retried with backoff.
-std::string two_link_rig(const std::string& dir) {
-  std::string text = read_text_file(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
-  // The second axis's endpoint (the detector arm): another loopback address, its own server.
-  const auto second = text.find("endpoint", text.find("name = \"detector\""));
-  const auto quote = text.find('"', second);
-  text.replace(quote + 1, text.find('"', quote + 1) - quote - 1, "127.0.0.2:0");
-  const std::string path = dir + "/two-links.toml";
-  write_text_file(path, text);
-  return path;
-}
-
 TEST(EstopPaths, AFailingLinkDelaysNeitherTheOtherAxisNorTheAnswer) {
   const std::string dir = ::testing::TempDir();
   RigOptions options;

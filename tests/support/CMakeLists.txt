@@ -29,6 +29,6 @@ endif()
 # rig_harness.cpp; a test that uses SimulatedRig must add_dependencies(<test> goniod gonio-sim).
 # estop_probe: live streams on raw sockets and an emergency stop timed against gonio-sim's log.
 target_sources(gonio_test_support PRIVATE child_process.cpp rig_harness.cpp estop_probe.cpp)
-set_source_files_properties(rig_harness.cpp PROPERTIES COMPILE_DEFINITIONS
+set_source_files_properties(rig_harness.cpp estop_probe.cpp PROPERTIES COMPILE_DEFINITIONS
   "GONIO_SIM_BIN=\"$<TARGET_FILE:gonio-sim>\";GONIOD_BIN=\"$<TARGET_FILE:goniod>\";GONIO_SOURCE_DIR=\"${PROJECT_SOURCE_DIR}\"")
 target_link_libraries(gonio_test_support PUBLIC nlohmann_json::nlohmann_json gonio_protocol PRIVATE PkgConfig::HTTPLIB)

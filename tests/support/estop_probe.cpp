@@ -137,4 +137,14 @@ EstopAudit estop_and_audit(SimulatedRig& rig, const std::string& body, const std
   return out;
 }
 
+std::string two_link_rig(const std::string& dir) {
+  std::string text = read_text_file(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
+  const auto second = text.find("endpoint", text.find("name = \"detector\""));
+  const auto quote = text.find('"', second);
+  text.replace(quote + 1, text.find('"', quote + 1) - quote - 1, "127.0.0.2:0");
+  const std::string path = dir + "/two-links.toml";
+  write_text_file(path, text);
+  return path;
+}
+
 }  // namespace gonio::test

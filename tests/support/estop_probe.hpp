@@ -57,4 +57,8 @@ struct EstopAudit {
 EstopAudit estop_and_audit(SimulatedRig& rig, const std::string& body = "", const std::string& content_type = "",
                            double wait_s = 10);
 
+// A copy of rigs/single-interface.toml, written into `dir`, with the detector arm on a controller
+// of its own (a second Modbus TCP link, at 127.0.0.2): for faults on one link only.
+std::string two_link_rig(const std::string& dir);
+
 }  // namespace gonio::test

@@ -420,7 +420,7 @@ void add_client_commands(CLI::App& app, int& exit_code) {
 
   for (const char* verb : {"pause", "resume", "abort"}) {
     const std::string name = verb;
-    auto* cmd = app.add_subcommand(name, name == "pause"    ? "pause a run after its current point"
+    auto* cmd = app.add_subcommand(name, name == "pause"    ? "pause a run now (the point in flight is measured again on resume)"
                                          : name == "resume" ? "resume a paused or suspended run"
                                                             : "abort a run (its samples stay stored)");
     cmd->add_option("RUN", run_id, "run id")->required();

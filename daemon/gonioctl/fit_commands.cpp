@@ -70,6 +70,8 @@ void print_table(const json& fit) {
                 m.at("reduced_chi2").get<double>(), m.at("log_rms").get<double>(), m.at("time_seconds").get<double>(),
                 validation.c_str());
     if (!m.at("ok").get<bool>()) std::printf("          refused: %s\n", m.at("refusal").get<std::string>().c_str());
+    else if (!m.value("goodness", std::string()).empty())
+      std::printf("          %s\n", m.at("goodness").get<std::string>().c_str());
   }
   std::printf("(* = the incidence fitted)\n");
   if (!report.at("best").is_null())
@@ -77,6 +79,9 @@ void print_table(const json& fit) {
                 report.at("comparison").get<std::string>().c_str());
   else
     std::printf("no model was accepted\n");
+  // Whether any model describes the data within its uncertainties, not only which is least bad.
+  if (!report.value("goodness", std::string()).empty())
+    std::printf("%s\n", report.at("goodness").get<std::string>().c_str());
 }
 
 }  // namespace

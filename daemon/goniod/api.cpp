@@ -91,7 +91,7 @@ std::optional<std::int64_t> find_run(const httplib::Request& req, httplib::Respo
                "run id '" + echo(text) + "' is not a positive whole number (gonioctl runs lists the ids)");
     return std::nullopt;
   }
-  if (!store.run(*id)) {
+  if (!store.run_summary(*id)) {
     send_error(res, gp::ErrorCode::not_found, "no run " + text + " (gonioctl runs lists them)");
     return std::nullopt;
   }

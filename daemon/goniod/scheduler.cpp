@@ -150,7 +150,7 @@ std::int64_t Scheduler::submit(const daemon::Plan& plan, const daemon::ExpandedP
 }
 
 CommandResult Scheduler::pause(std::int64_t run_id) {
-  if (!store_.run(run_id)) return CommandResult{false, true, std::nullopt, "no run " + std::to_string(run_id)};
+  if (!store_.run_summary(run_id)) return CommandResult{false, true, std::nullopt, "no run " + std::to_string(run_id)};
   const auto r = transition(run_id, RunTransition::pause, "paused by the operator; resume to continue at the next point",
                             "paused");
   if (!r.applied)
@@ -161,7 +161,7 @@ CommandResult Scheduler::pause(std::int64_t run_id) {
 }
 
 CommandResult Scheduler::resume(std::int64_t run_id) {
-  const auto run = store_.run(run_id);
+  const auto run = store_.run_summary(run_id);
   if (!run) return CommandResult{false, true, std::nullopt, "no run " + std::to_string(run_id)};
   bool was_held = false;
   {
@@ -195,7 +195,7 @@ CommandResult Scheduler::resume(std::int64_t run_id) {
 }
 
 CommandResult Scheduler::abort(std::int64_t run_id) {
-  if (!store_.run(run_id)) return CommandResult{false, true, std::nullopt, "no run " + std::to_string(run_id)};
+  if (!store_.run_summary(run_id)) return CommandResult{false, true, std::nullopt, "no run " + std::to_string(run_id)};
   const auto r = transition(run_id, RunTransition::abort, "aborted by the operator", "aborted");
   if (!r.applied) return refused(run_id, r, RunTransition::abort);
   if (r.found == RunState::running) control_.interrupt(RunControl::Stop::abort, run_id);

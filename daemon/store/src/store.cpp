@@ -253,6 +253,7 @@ constexpr const char* kNow = "strftime('%Y-%m-%dT%H:%M:%fZ','now')";
 constexpr const char* kRunById =
     "SELECT " GONIO_RUN_SUMMARY_COLUMNS ", plan_toml, rig_toml, sample_json FROM runs WHERE id = ?";
 constexpr const char* kRunsPage = "SELECT " GONIO_RUN_SUMMARY_COLUMNS " FROM runs WHERE id > ? ORDER BY id LIMIT ?";
+constexpr const char* kRunSummary = "SELECT " GONIO_RUN_SUMMARY_COLUMNS " FROM runs WHERE id = ?";
 constexpr const char* kRunsInStatesHead = "SELECT " GONIO_RUN_SUMMARY_COLUMNS " FROM runs WHERE state IN (";
 #undef GONIO_RUN_SUMMARY_COLUMNS
 constexpr const char* kRunState = "SELECT state FROM runs WHERE id = ?";
@@ -537,6 +538,16 @@ std::optional<RunRecord> Store::run(std::int64_t id) const {
   r.rig_toml = s.text(12);
   r.sample_json = s.text(13);
   return r;
+}
+
+std::optional<RunSummary> Store::run_summary(std::int64_t id) const {
+  auto c = impl_->readers.lease();
+  Statement s(*c, kRunSummary);
+  s.bind(1, id);
+  if (!s.step("read run")) return std::nullopt;
+  RunSummary out;
+  read_summary(s, out);
+  return out;
 }
 
 std::vector<RunSummary> Store::runs(std::int64_t after_id, std::size_t limit) const {

@@ -202,6 +202,8 @@ class Store {
   std::optional<RunRecord> run(std::int64_t id) const;
   // Runs with id > after_id, by id, at most `limit`.
   std::vector<RunSummary> runs(std::int64_t after_id, std::size_t limit) const;
+  // One run without its plan, rig and sample texts (the existence checks of every request).
+  std::optional<RunSummary> run_summary(std::int64_t id) const;
   // Every run in one of `states`, by id (the scheduler's question; an index on the state).
   std::vector<RunSummary> runs_in_states(std::initializer_list<RunState> states) const;
   std::vector<PlannedPoint> planned_points(std::int64_t run_id) const;

@@ -6,7 +6,6 @@
 #include <filesystem>
 #include <fstream>
 #include <iterator>
-#include <regex>
 #include <set>
 #include <string>
 #include <vector>
@@ -46,10 +45,17 @@ std::set<std::string> replay(const fs::path& folder, const gonio::fuzz::Target& 
 std::set<std::string> listed_in_readme(const fs::path& readme) {
   std::ifstream in(readme);
   std::set<std::string> listed;
-  const std::regex row(R"(^\| `([^`/]+/[^`]+)` \|)");
-  std::smatch m;
-  for (std::string line; std::getline(in, line);)
-    if (std::regex_search(line, m, row)) listed.insert(m[1]);
+  // A row "| `target/file` | ...": the first cell, a path with one slash, between backquotes.
+  // Plain string work: std::regex trips GCC 12's -Wmaybe-uninitialized in the sanitizer build.
+  for (std::string line; std::getline(in, line);) {
+    if (line.rfind("| `", 0) != 0) continue;
+    const auto end = line.find("` |", 3);
+    if (end == std::string::npos) continue;
+    const std::string cell = line.substr(3, end - 3);
+    const auto slash = cell.find('/');
+    if (slash != std::string::npos && slash > 0 && slash + 1 < cell.size() && cell.find('`') == std::string::npos)
+      listed.insert(cell);
+  }
   return listed;
 }
 

@@ -33,6 +33,7 @@
 #include "gonio/daemon/plan.hpp"
 #include "gonio/daemon/rig_model.hpp"
 #include "gonio/daemon/store.hpp"
+#include "store_fixture.hpp"
 #include "gonio/protocol/rig.hpp"
 #include "rig_harness.hpp"
 
@@ -206,24 +207,8 @@ double storage_rate(const std::string& dir, double budget_seconds, int& committe
   double rate = 0;
   {
     gd::Store store(path);
-    gd::NewRun run;
-    run.plan_name = "bench";
-    run.plan_toml = "# bench";
-    run.rig_toml = "# bench";
-    run.sample_json = "{}";
-    run.software_version = "bench";
     constexpr int kPoints = 20000;
-    for (int k = 0; k < kPoints; ++k) {
-      gd::PlannedPoint p;
-      p.index = k;
-      p.theta_o = k * 0.01;
-      p.lit_from = "air";
-      p.side = "transmission";
-      p.axes_json = R"({"detector":180.0,"sample":0.0})";
-      run.points.push_back(p);
-    }
-    const std::int64_t id = store.create_run(run);
-    store.transition(id, gd::RunTransition::start, "");
+    const std::int64_t id = gonio::bench::start_bench_run(store, kPoints);
     gd::SampleRecord s;
     s.run_id = id;
     s.readback_json = R"({"detector":180.001,"sample":-0.001})";

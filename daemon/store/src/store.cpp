@@ -352,6 +352,40 @@ EventRecord read_event(const Statement& s) {
   return e;
 }
 
+ReferenceRecord read_reference(const Statement& s) {
+  ReferenceRecord r;
+  r.id = s.i64(0);
+  r.run_id = s.i64(1);
+  r.kind = s.text(2);
+  r.rig_time = s.real(3);
+  r.signal = s.real(4);
+  r.signal_std = s.real(5);
+  r.range = static_cast<int>(s.i64(6));
+  r.gain = s.real(7);
+  r.taken_at = s.text(8);
+  r.repeats = static_cast<int>(s.i64(9));
+  r.relative_sigma = s.real(10);
+  return r;
+}
+
+FitRecord read_fit(const Statement& s) {
+  FitRecord f;
+  f.id = s.i64(0);
+  f.run_id = s.i64(1);
+  f.created_at = s.text(2);
+  f.settings_json = s.text(3);
+  f.result_json = s.text(4);
+  return f;
+}
+
+// Every row a bound statement yields, each made a record by `read`.
+template <class Read>
+auto all_rows(Statement& s, const char* what, Read read) {
+  std::vector<decltype(read(s))> out;
+  while (s.step(what)) out.push_back(read(s));
+  return out;
+}
+
 // The read-only connections: one per concurrent reader, opened on demand up to the cap, kept
 // for the next reader. A reader beyond the cap waits until one is handed back.
 class ReaderPool {
@@ -574,9 +608,7 @@ std::vector<PlannedPoint> Store::planned_points(std::int64_t run_id) const {
   auto c = impl_->readers.lease();
   Statement s(*c, kPlannedPoints);
   s.bind(1, run_id);
-  std::vector<PlannedPoint> out;
-  while (s.step("list planned points")) out.push_back(read_planned(s));
-  return out;
+  return all_rows(s, "list planned points", read_planned);
 }
 
 std::vector<PlannedPoint> Store::planned_points(std::int64_t run_id, std::int64_t first_index,
@@ -584,9 +616,7 @@ std::vector<PlannedPoint> Store::planned_points(std::int64_t run_id, std::int64_
   auto c = impl_->readers.lease();
   Statement s(*c, kPlannedRange);
   s.bind(1, run_id).bind(2, first_index).bind(3, last_index);
-  std::vector<PlannedPoint> out;
-  while (s.step("list planned points")) out.push_back(read_planned(s));
-  return out;
+  return all_rows(s, "list planned points", read_planned);
 }
 
 TransitionResult Store::transition(std::int64_t run_id, RunTransition t, const std::string& reason,
@@ -681,23 +711,7 @@ std::vector<ReferenceRecord> Store::references(std::int64_t run_id) const {
   auto c = impl_->readers.lease();
   Statement s(*c, kReadings);
   s.bind(1, run_id);
-  std::vector<ReferenceRecord> out;
-  while (s.step("list readings")) {
-    ReferenceRecord r;
-    r.id = s.i64(0);
-    r.run_id = s.i64(1);
-    r.kind = s.text(2);
-    r.rig_time = s.real(3);
-    r.signal = s.real(4);
-    r.signal_std = s.real(5);
-    r.range = static_cast<int>(s.i64(6));
-    r.gain = s.real(7);
-    r.taken_at = s.text(8);
-    r.repeats = static_cast<int>(s.i64(9));
-    r.relative_sigma = s.real(10);
-    out.push_back(std::move(r));
-  }
-  return out;
+  return all_rows(s, "list readings", read_reference);
 }
 
 std::int64_t Store::append_event(const EventRecord& e) {
@@ -710,27 +724,21 @@ std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_i
   auto c = impl_->readers.lease();
   Statement s(*c, kEventsOfKind);
   s.bind(1, run_id).bind(2, kind).bind(3, after_id);
-  std::vector<EventRecord> out;
-  while (s.step("list events")) out.push_back(read_event(s));
-  return out;
+  return all_rows(s, "list events", read_event);
 }
 
 std::vector<EventRecord> Store::events(std::int64_t run_id, std::int64_t after_id, std::size_t limit) const {
   auto c = impl_->readers.lease();
   Statement s(*c, kEventsPage);
   s.bind(1, run_id).bind(2, after_id).bind_limit(3, limit);
-  std::vector<EventRecord> out;
-  while (s.step("list events")) out.push_back(read_event(s));
-  return out;
+  return all_rows(s, "list events", read_event);
 }
 
 std::vector<EventRecord> Store::events_after(std::int64_t after_id, std::size_t limit) const {
   auto c = impl_->readers.lease();
   Statement s(*c, kEventsAfter);
   s.bind(1, after_id).bind_limit(2, limit);
-  std::vector<EventRecord> out;
-  while (s.step("list events")) out.push_back(read_event(s));
-  return out;
+  return all_rows(s, "list events", read_event);
 }
 
 std::int64_t Store::last_event_id() const {
@@ -752,17 +760,7 @@ std::vector<FitRecord> Store::fits(std::int64_t run_id) const {
   auto c = impl_->readers.lease();
   Statement s(*c, kFits);
   s.bind(1, run_id);
-  std::vector<FitRecord> out;
-  while (s.step("list fits")) {
-    FitRecord f;
-    f.id = s.i64(0);
-    f.run_id = s.i64(1);
-    f.created_at = s.text(2);
-    f.settings_json = s.text(3);
-    f.result_json = s.text(4);
-    out.push_back(std::move(f));
-  }
-  return out;
+  return all_rows(s, "list fits", read_fit);
 }
 
 std::vector<QueryPlan> Store::query_plans() const {

@@ -1,7 +1,8 @@
 // gonio-sim: the whole rig at the wire, from the rig file goniod reads (docs/rig-file.md).
 //
 //   gonio-sim --rig RIG.toml [--sample-model ggx|beckmann|phong --alpha A --eta N
-//             --lit-from air|glass] [--time-scale K] [--faults FILE] [--seed S]
+//             --lit-from air|glass] [--multiple-scattering | --sample-mixture W:A,W:A |
+//             --sample-table CSV] [--time-scale K] [--faults FILE] [--seed S]
 //             [--command-log FILE] [--write-rig OUT.toml]
 //
 // Prints one JSON line on stdout when every endpoint is served, and one more when it stops on
@@ -37,6 +38,8 @@ constexpr int kFailure = 1;
 int main(int argc, char** argv) {
   CLI::App app{"gonio-sim: the simulated gonioreflectometer rig (Modbus axes, detector) from a rig file"};
   std::string rig_path, model_name, lit_from_name, faults_path, command_log_path, write_rig_path;
+  std::string mixture_text, table_path;
+  bool multiple_scattering = false;
   double alpha = 0, eta = 0, time_scale = 1.0;
   std::uint64_t seed = 1;
   app.add_option("--rig", rig_path, "the rig file (the one goniod reads)")->required()->check(CLI::ExistingFile);
@@ -57,6 +60,14 @@ int main(int argc, char** argv) {
                          ->check(CLI::Range(1.0, 10.0));
   auto* lit_option = app.add_option("--lit-from", lit_from_name, "the side the sample is meant to be lit from: air | glass")
                          ->check(CLI::IsMember({"air", "glass"}));
+  auto* truth_group = app.add_option_group("sample truth", "what the sample is beyond one single-scattering model");
+  truth_group->add_flag("--multiple-scattering", multiple_scattering,
+                        "add the Smith microsurface's multiple scattering (random walk, Heitz et al. 2016)");
+  truth_group->add_option("--sample-mixture", mixture_text,
+                          "a mixture of roughnesses of the sample model: WEIGHT:ALPHA,WEIGHT:ALPHA (weights sum to 1)");
+  truth_group->add_option("--sample-table", table_path, "a measured BSDF: a CSV from gonioctl export --format csv")
+      ->check(CLI::ExistingFile);
+  truth_group->require_option(0, 1);
   app.add_option("--time-scale", time_scale, "rig seconds per wall second (default 1)")
       ->check(CLI::Range(1e-3, 1e6));
   app.add_option("--faults", faults_path, "fault script (TOML, docs in simulators/include/gonio/sim/faults.hpp)")
@@ -82,6 +93,15 @@ int main(int argc, char** argv) {
   options.faults_path = faults_path;
   options.seed = seed;
   options.command_log_path = command_log_path;
+  options.truth.multiple_scattering = multiple_scattering;
+  options.truth.table_path = table_path;
+  try {
+    if (!mixture_text.empty()) options.truth.mixture = gonio::sim::parse_mixture(mixture_text);
+    if (const auto problem = options.truth.validate()) throw std::invalid_argument(*problem);
+  } catch (const std::invalid_argument& e) {
+    std::cerr << "gonio-sim: --sample-mixture: " << e.what() << "\n";
+    return kBadUsage;
+  }
 
   gonio::protocol::Rig rig;
   try {
@@ -91,6 +111,7 @@ int main(int argc, char** argv) {
     options.simulator = gonio::sim::parse_simulator_config(rig_text, rig_path);
     // Checked here so a bad script is a usage error, not a failure to serve.
     if (!faults_path.empty()) (void)gonio::sim::FaultScript::load(faults_path, seed);
+    if (!table_path.empty()) (void)gonio::sim::BsdfTable::load(table_path);
   } catch (const std::exception& e) {
     std::cerr << "gonio-sim: " << e.what() << "\n";
     return kBadUsage;

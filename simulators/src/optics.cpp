@@ -39,6 +39,7 @@ std::optional<std::string> OpticsConfig::validate() const {
   if (!(source_power > 0)) return "source power must be positive";
   if (!std::isfinite(drift_per_hour)) return "source drift must be finite";
   if (!(tolerance > 0 && tolerance < 1)) return "aperture tolerance must be in (0, 1)";
+  if (const auto problem = truth.validate()) return *problem;
   return std::nullopt;
 }
 
@@ -73,6 +74,7 @@ OpticsConfig optics_from_rig(const protocol::Rig& rig, const SimulatorConfig& si
 Optics::Optics(OpticsConfig config) : config_(std::move(config)) {
   if (const auto problem = config_.validate())
     throw std::invalid_argument("simulated optics: " + *problem);
+  truth_ = std::make_unique<SampleTruth>(config_.model, config_.truth, config_.rig);
 }
 
 double Optics::source_power(double rig_time) const {
@@ -98,10 +100,7 @@ double Optics::fraction(const analysis::AxisAngles& angles) const {
       options.detector_half_angle = config_.detector_half_angle;
       options.source_half_angle = config_.source_half_angle;
       options.tolerance = config_.tolerance;
-      const double radiometric =
-          analysis::aperture_average(config_.model, d.wi, d.wo, eta_i, eta_t, options).value;
-      const double stored = analysis::to_stored_convention(radiometric, config_.rig,
-                                                           scatter.lit_from, scatter.lobe);
+      const double stored = truth_->stored_average(d, eta_i, eta_t, options);
       value = analysis::expected_signal(stored, scatter, config_.rig, 1.0, 1.0, 0.0);
     }
   }

@@ -126,6 +126,10 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
       [&] {
         OpticsConfig config = optics_from_rig(rig_, sim, model_, alpha_, eta, faults_.source_drift_rate());
         config.tolerance = options_.aperture_tolerance;
+        config.truth = options_.truth;
+        config.truth.seed = options_.seed;
+        // The random walk's own error well below what the detector adds to every reading.
+        if (sim.relative_noise > 0) config.truth.target_relative_error = 0.1 * sim.relative_noise;
         return config;
       }());
   detector_ = std::make_unique<SimDetector>(
@@ -222,7 +226,7 @@ nlohmann::json RigSim::ready_json() const {
     j["monitor"] = {{"tcp", monitor_io_.tcp_endpoint}, {"pty", monitor_io_.pty_path},
                     {"identity", monitor_->config().identity}, {"ratio", rig_.monitor->ratio}};
   j["sample"] = {{"model", to_string(model_)}, {"alpha", alpha_}, {"eta", eta()},
-                 {"lit_from", protocol::to_string(lit_from_)}};
+                 {"lit_from", protocol::to_string(lit_from_)}, {"truth", optics_->truth().report()}};
   j["source_power"] = optics_->config().source_power;
   j["time_scale"] = clock_.time_scale();
   // So that a test can read the rig clock while it runs (VirtualClock::start).
@@ -247,6 +251,7 @@ nlohmann::json RigSim::final_json() const {
   // switches means a driver that did not wait out a settle.
   j["detector_auto_range_changes"] = detector_->auto_range_changes();
   j["detector_reads_during_settle"] = detector_->reads_during_settle();
+  j["truth"] = optics_->truth().report();
   if (!faults_.faults().empty()) j["fault_script"] = {{"events", faults_.event_counts()}, {"fired", faults_.fired()}};
   if (monitor_) {
     j["monitor_queries"] = monitor_->queries();

@@ -104,6 +104,32 @@ TEST(FitOnCompletion, APlanWithAFitTableIsFittedWhenItsRunCompletes) {
               report["best"].get<std::string>().c_str(), alpha, rig.options().alpha);
 }
 
+// Issue 17: a truth none of the models is. gonio-sim plays a mixture of two GGX roughnesses, 0.15
+// and 0.6 in equal parts; the fit still names a best model, but says that none describes the
+// data: chi2/dof far from 1, and p-values that refuse every model.
+TEST(FitOnCompletion, AMixedRoughnessIsDescribedByNoSingleModel) {
+  RigOptions options;
+  options.sim_args = {"--sample-mixture", "0.5:0.15,0.5:0.6"};
+  SimulatedRig rig(options);
+  EXPECT_EQ(rig.sim_ready()["sample"]["truth"].value("kind", ""), "mixture") << rig.sim_ready().dump();
+  const std::string plan =
+      plan_text("quick-normal.toml") + "\n[fit]\nmodels = [\"ggx\", \"beckmann\"]\nincidence = [0.0]\npoint_model = true\n";
+  const std::int64_t run = submit(rig, plan, "quick-normal-mixture.toml");
+  ASSERT_GT(run, 0);
+  rig.wait_for_run_state(run, {"completed", "failed", "suspended"}, 60);
+  ASSERT_EQ(rig.get("/v1/runs/" + std::to_string(run)).second.value("state", ""), "completed");
+  (void)stream_until(rig, run, "fit", "done");
+  const json fits = rig.get("/v1/runs/" + std::to_string(run) + "/fits").second;
+  ASSERT_EQ(fits.at("fits").size(), 1u) << fits.dump();
+  const json& report = fits["fits"][0].at("report");
+  EXPECT_FALSE(report.value("any_describes_data", true)) << report.dump();
+  for (const auto& f : report.at("fits")) {
+    EXPECT_FALSE(f.value("describes_data", true)) << f.dump();
+    EXPECT_GT(f.value("reduced_chi2", 0.0), 3.0) << f.dump();
+  }
+  std::printf("mixture 0.15/0.6: best %s, %s\n", report.value("best", "?").c_str(), report.value("goodness", "").c_str());
+}
+
 // goniod stopped (or was killed) after a run completed but before its plan's [fit] ran: the next
 // goniod on that database runs it; once it is done, further restarts leave it alone.
 TEST(FitOnCompletion, AFitOwedWhenGoniodStoppedRunsAtTheNextStart) {

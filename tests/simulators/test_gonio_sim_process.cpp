@@ -314,7 +314,17 @@ INSTANTIATE_TEST_SUITE_P(
                       BadArguments{"bad_alpha", {"--rig", "RIG", "--alpha", "0"}, "--alpha: must be a positive number"},
                       BadArguments{"bad_fault_script", {"--rig", "RIG", "--faults", "BAD_FAULTS"}, "faults.toml"},
                       BadArguments{"bad_simulator_table", {"--rig", "BAD_SIMULATOR"},
-                                   "source_power = -1.0 in [simulator] must be positive"}),
+                                   "source_power = -1.0 in [simulator] must be positive"},
+                      BadArguments{"one_component_mixture", {"--rig", "RIG", "--sample-mixture", "1:0.3"},
+                                   "at least two components"},
+                      BadArguments{"mixture_not_summing_to_one", {"--rig", "RIG", "--sample-mixture", "0.5:0.1,0.6:0.5"},
+                                   "weights sum to 1.1"},
+                      BadArguments{"mixture_not_pairs", {"--rig", "RIG", "--sample-mixture", "0.5,0.5"},
+                                   "is not WEIGHT:ALPHA"},
+                      BadArguments{"two_truths", {"--rig", "RIG", "--multiple-scattering", "--sample-mixture", "0.5:0.1,0.5:0.5"},
+                                   "at most 1 options be given from [--multiple-scattering"},
+                      BadArguments{"table_without_columns", {"--rig", "RIG", "--sample-table", "BAD_FAULTS"},
+                                   "no column 'theta_i'"}),
     [](const ::testing::TestParamInfo<BadArguments>& param_info) { return std::string(param_info.param.title); });
 
 TEST(GonioSimProcess, APortInUseIsAFailureToServeWithStatusOne) {

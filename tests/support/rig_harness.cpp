@@ -139,6 +139,7 @@ SimulatedRig::SimulatedRig(RigOptions options) : options_(std::move(options)) {
                                     std::to_string(options_.seed), "--sample-model",
                                     options_.sample_model, "--alpha", format_number(options_.alpha),
                                     "--eta", format_number(options_.eta), "--lit-from", options_.lit_from};
+  sim_args.insert(sim_args.end(), options_.sim_args.begin(), options_.sim_args.end());
   if (!options_.faults_toml.empty()) {
     write_text_file(dir_ + "/faults.toml", options_.faults_toml);
     sim_args.push_back("--faults");
@@ -224,6 +225,7 @@ void SimulatedRig::restart_sim(const std::string& faults_toml) {
                                 "--sample-model", options_.sample_model, "--alpha",
                                 format_number(options_.alpha), "--eta", format_number(options_.eta),
                                 "--lit-from", options_.lit_from};
+  args.insert(args.end(), options_.sim_args.begin(), options_.sim_args.end());
   if (!faults_toml.empty()) {
     const std::string path = dir_ + "/faults." + suffix + ".toml";
     write_text_file(path, faults_toml);

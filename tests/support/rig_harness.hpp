@@ -33,6 +33,7 @@ struct RigOptions {
   double eta = 1.51;
   std::string lit_from = "air";
   std::string faults_toml;           // non-empty: written to faults.toml, gonio-sim --faults
+  std::vector<std::string> sim_args;  // more gonio-sim arguments (e.g. --sample-mixture 0.5:0.1,0.5:0.6)
   std::uint64_t seed = 1;
   std::string extra_rig_toml;        // appended to the rig file (after the [monitor] table)
   std::string base_rig;              // empty: GONIO_SOURCE_DIR/rigs/single-interface.toml

@@ -5,7 +5,8 @@
 //   I(t) = (R4) with dark 0, gain 1 and reference (S_i - D_i)/G_i = P(t)
 //        = f_stored Omega_d cos theta_s K P(t)   (analysis::expected_signal)
 //   f_stored = to_stored_convention(<f>(wi, wo)),  <f> = aperture_average(model, wi, wo, eta_i,
-//              eta_t, {atan(r/L), source divergence})   (analysis/aperture.hpp)
+//              eta_t, {atan(r/L), source divergence})   (analysis/aperture.hpp), or another
+//              truth: multiple scattering, a mixture, a measured table (truth.hpp)
 //   P(t) = P0 (1 + drift t / 3600 s)  (rig [simulator] source_drift plus the scripted source.drift)
 //
 // (wi, wo) come from the axis angles through analysis::directions_from_axes; the lit side follows
@@ -14,6 +15,7 @@
 // The beam monitor reads ratio * P(t) (docs/rig-file.md, [monitor]).
 #pragma once
 
+#include <memory>
 #include <mutex>
 #include <optional>
 
@@ -22,6 +24,7 @@
 #include "gonio/analysis/reduction.hpp"
 #include "gonio/protocol/rig.hpp"
 #include "gonio/sim/sim_config.hpp"
+#include "gonio/sim/truth.hpp"
 
 namespace gonio::sim {
 
@@ -35,6 +38,7 @@ struct OpticsConfig {
   double source_power = 1e-3;          // amperes at the arm detector in the direct beam, t = 0
   double drift_per_hour = 0.0;         // fractional change of source power per rig hour
   double tolerance = 1e-4;             // relative accuracy of the aperture average
+  TruthOptions truth;                  // what the sample really is beyond `model` (truth.hpp)
 
   // Empty when usable, else what is wrong.
   std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
@@ -51,6 +55,7 @@ class Optics {
   explicit Optics(OpticsConfig config);  // throws std::invalid_argument when validate() fails
 
   const OpticsConfig& config() const { return config_; }
+  const SampleTruth& truth() const { return *truth_; }
   double source_power(double rig_time) const;
   // Photocurrent / source power for these angles (radians): the geometry and the sample.
   double fraction(const analysis::AxisAngles& angles) const;
@@ -59,6 +64,7 @@ class Optics {
 
  private:
   OpticsConfig config_;
+  std::unique_ptr<SampleTruth> truth_;
   mutable std::mutex mutex_;  // the one-entry cache below (a settled pose is read many times)
   mutable std::optional<analysis::AxisAngles> cached_angles_;
   mutable double cached_fraction_ = 0.0;

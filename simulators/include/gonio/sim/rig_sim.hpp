@@ -40,6 +40,7 @@ struct RigSimOptions {
   std::uint64_t seed = 1;
   std::string command_log_path;  // empty: no log
   double aperture_tolerance = 1e-4;
+  TruthOptions truth;  // beyond the single-scattering model (truth.hpp); its seed is `seed`
 };
 
 class RigSim {

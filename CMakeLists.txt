@@ -53,6 +53,7 @@ enable_testing()
 include(GoogleTest)
 
 add_subdirectory(analysis)
+add_subdirectory(profiles)
 add_subdirectory(protocol)
 add_subdirectory(drivers)
 add_subdirectory(simulators)

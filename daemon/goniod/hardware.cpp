@@ -2,6 +2,7 @@
 
 #include <algorithm>
 #include <chrono>
+#include <cmath>
 #include <thread>
 
 #include "gonio/drivers/scpi_detector.hpp"
@@ -62,9 +63,8 @@ std::unique_ptr<gd::Detector> make_detector(const gp::DetectorConfig& c, double 
 }  // namespace
 
 Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig_(rig) {
-  gm::LinkOptions options;
-  options.log = std::move(log);
-  // One link per distinct endpoint: axes on one controller box share its connection.
+  // One link per distinct endpoint: axes on one controller box (or one RTU line) share its
+  // connection, and the rig file makes them agree on its line settings.
   std::vector<std::string> endpoints;
   for (const gp::AxisConfig& axis : rig.axes) {
     const std::string key = std::string(gp::to_string(axis.driver)) + " " + axis.endpoint;
@@ -72,6 +72,9 @@ Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig
     while (index < endpoints.size() && endpoints[index] != key) ++index;
     if (index == endpoints.size()) {
       endpoints.push_back(key);
+      gm::LinkOptions options;
+      options.log = log;
+      options.response_timeout = std::chrono::milliseconds(std::lround(axis.response_timeout * 1000.0));
       gd::Result<std::shared_ptr<gm::ModbusLink>> link = [&] {
         if (axis.driver == gp::AxisDriver::modbus_tcp) {
           const gp::HostPort hp = gp::split_host_port(axis.endpoint);
@@ -80,16 +83,20 @@ Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig
         gm::RtuEndpoint rtu;
         rtu.device = axis.endpoint;
         rtu.baud = axis.baud;
+        rtu.parity = axis.parity;
+        rtu.data_bits = axis.data_bits;
+        rtu.stop_bits = axis.stop_bits;
+        if (axis.frame_gap) rtu.frame_gap = std::chrono::microseconds(std::lround(*axis.frame_gap * 1e6));
         return gm::ModbusLink::rtu(rtu, options);
       }();
       links_.push_back(link ? *link : nullptr);
     }
     axis_link_.push_back(index);
-    gm::RegisterProfile profile = gm::builtin_profile(axis.profile).value_or(gm::RegisterProfile{});
-    profile.word_order = axis.word_order == gp::WordOrder::high_first ? gm::WordOrder::high_first
-                                                                      : gm::WordOrder::low_first;
-    profile.steps_per_degree = axis.steps_per_radian * (3.14159265358979323846 / 180.0);
-    axes_.push_back(links_[index] ? std::make_unique<gm::ModbusAxis>(links_[index], axis.unit, profile)
+    // The axis speaks its profile (built in or its own file, overrides applied: the rig file's).
+    gm::AxisScale scale;
+    scale.steps_per_degree = axis.steps_per_radian * (3.14159265358979323846 / 180.0);
+    scale.home_position = axis.home_position;
+    axes_.push_back(links_[index] ? std::make_unique<gm::ModbusAxis>(links_[index], axis.unit, axis.controller, scale)
                                   : nullptr);
   }
   detector_ = make_detector(rig.detector, time_scale);

@@ -14,6 +14,8 @@
 
 #include <nlohmann/json.hpp>
 
+#include "gonio/profile/families.hpp"
+
 namespace gonio::protocol {
 namespace {
 
@@ -53,7 +55,7 @@ const Names<LitFrom> kLitFrom = {{"air", LitFrom::air}, {"glass", LitFrom::glass
 const Names<DetectorMode> kDetectorModes = {{"power", DetectorMode::power}, {"radiance", DetectorMode::radiance}};
 const Names<BtdfConvention> kConventions = {{"incident", BtdfConvention::incident},
                                             {"transmitted", BtdfConvention::transmitted}};
-const std::vector<std::string> kProfiles = {"gonio-default"};
+const Names<char> kParities = {{"none", 'N'}, {"even", 'E'}, {"odd", 'O'}};
 
 const std::vector<std::string> kTopLevel = {"rig",    "axis",    "forbidden", "detector", "monitor", "aperture",
                                             "sample", "storage", "api",       "planner",  "simulator"};
@@ -61,7 +63,10 @@ const std::vector<std::string> kAxisKeys = {
     "name",        "role",         "driver",      "endpoint",      "baud",           "unit",
     "profile",     "word_order",   "steps_per_degree", "speed",    "acceleration",   "soft_limits",
     "hard_limits", "home_position", "absolute_encoder", "backlash", "backlash_side", "in_position_window",
-    "settle"};
+    "settle",      "parity",       "data_bits",   "stop_bits",     "frame_gap",      "response_timeout",
+    "profile_file", "overrides"};
+// Line settings only an RTU line has.
+const std::vector<std::string> kRtuOnlyKeys = {"baud", "parity", "data_bits", "stop_bits", "frame_gap"};
 const std::vector<std::string> kInstrumentKeys = {"transport", "endpoint", "baud",         "identity",
                                                   "ranges",    "gains",    "range_settle", "timeout"};
 
@@ -88,6 +93,69 @@ struct AxisPlaces {
   SourcePlace name, role, endpoint;
 };
 
+// Where a family problem of an axis's profile points: the override that caused it, else the
+// axis's profile_file or profile key.
+SourcePlace controller_place(const TomlTable& in, const profile::ProfileProblem& problem) {
+  if (const auto o = in.open_table("overrides")) {
+    if (problem.section == "profile" && o->has(problem.key)) return o->place(problem.key);
+    if (const auto s = o->open_table(problem.section)) {
+      if (!problem.key.empty() && s->has(problem.key)) return s->place(problem.key);
+    }
+  }
+  return in.has("profile_file") ? in.place("profile_file") : in.place("profile");
+}
+
+// The axis's controller profile: built in or its own file, then word_order and the overrides.
+void read_controller(const TomlTable& in, const std::string& where, AxisConfig& axis) {
+  const auto name = in.string("profile");
+  profile::ControllerProfile base;
+  if (const auto path_text = in.string("profile_file")) {
+    if (path_text->empty()) in.fail("profile_file", where + ": empty profile_file", "give the profile file's path");
+    std::filesystem::path path(*path_text);
+    if (path.is_relative()) path = std::filesystem::path(in.file()).parent_path() / path;
+    path = std::filesystem::absolute(path).lexically_normal();
+    std::error_code error;
+    if (!std::filesystem::is_regular_file(path, error))
+      in.fail("profile_file", where + ": profile_file \"" + *path_text + "\" is not a file (looked for " +
+                                  path.string() + ")",
+              "give the path of the profile file, relative to the rig file's folder");
+    axis.profile_file = path.string();
+    base = load_profile(axis.profile_file);  // its own FILE:LINE:COL when it is wrong
+    if (name && *name != base.name)
+      in.fail("profile", where + ": profile = \"" + *name + "\" but profile_file defines profile \"" + base.name + "\"",
+              "make them agree, or leave profile out");
+  } else {
+    const std::string wanted = name.value_or("gonio-default");
+    auto builtin = builtin_profile(wanted);
+    if (!builtin) {
+      const auto known = builtin_profile_names();
+      const std::string suggestion = closest_name(wanted, known);
+      in.fail("profile", where + ": unknown controller profile \"" + wanted + "\"",
+              (suggestion.empty() ? "" : "did you mean \"" + suggestion + "\"? ") + "built-in profiles: " + join(known) +
+                  " (docs/devices/); for a profile of your own give profile_file = PATH");
+    }
+    base = std::move(*builtin);
+  }
+  axis.profile = base.name;
+  if (const auto table = in.open_table("overrides")) axis.overrides = read_profile_overrides(*table, base);
+  axis.controller = base;
+  apply_overrides(axis.overrides, axis.controller);
+  if (const auto order = in.choice("word_order", kWordOrders)) {
+    if (axis.overrides.word_order && *axis.overrides.word_order != *order)
+      in.fail("word_order", where + ": word_order and overrides.word_order disagree", "give word_order once");
+    axis.controller.word_order = *order;
+  }
+  axis.word_order = axis.controller.word_order;
+  if (const auto problem = profile::check_profile(axis.controller))
+    in.fail_at(controller_place(in, *problem),
+               where + ": profile '" + axis.profile + "' " + describe_problem(problem->section, problem->key, problem->what),
+               "fix the axis's overrides or its profile file (docs/adding-a-device.md)");
+  if (const auto max_unit = axis.controller.integer("max_unit"); max_unit && axis.unit > *max_unit)
+    in.fail("unit", where + ": unit = " + std::to_string(axis.unit) + " is beyond the addresses profile '" +
+                        axis.profile + "' drives accept (1.." + std::to_string(*max_unit) + ")",
+            "give the address set on the drive");
+}
+
 AxisConfig read_axis(const TomlTable& in, AxisPlaces& places) {
   AxisConfig axis;
   axis.name = in.string("name", Required("give every axis a unique name, e.g. name = \"sample\""));
@@ -101,21 +169,26 @@ AxisConfig read_axis(const TomlTable& in, AxisPlaces& places) {
     if (!valid_host_port(axis.endpoint))
       in.fail("endpoint", where + ": endpoint \"" + axis.endpoint + "\" is not host:port",
               "write it as \"127.0.0.1:502\" (port 0 lets gonio-sim pick a free port)");
-    if (in.has("baud")) in.fail("baud", where + ": baud applies to modbus-rtu axes only", "remove baud");
+    for (const std::string& key : kRtuOnlyKeys)
+      if (in.has(key)) in.fail(key, where + ": " + key + " applies to modbus-rtu axes only", "remove " + key);
   } else {
     if (axis.endpoint.empty())
       in.fail("endpoint", where + ": empty device path", "give the serial device, e.g. \"/dev/ttyUSB0\"");
     axis.baud = static_cast<int>(
         in.integer("baud", Required("a modbus-rtu axis needs the line's baud rate, e.g. baud = 115200"), kBaudRange));
+    axis.parity = in.choice("parity", kParities, 'N');
+    axis.data_bits = static_cast<int>(in.integer("data_bits", 8, IntRange{7, 8}));
+    axis.stop_bits = static_cast<int>(in.integer("stop_bits", 1, IntRange{1, 2}));
+    axis.frame_gap = in.number("frame_gap", Range{.min = 0, .min_open = true, .max = 1, .unit = "seconds"});
   }
+  // At least the emergency stop's own reply wait (25 ms, modbus_link.hpp urgent_response_timeout).
+  axis.response_timeout = in.number("response_timeout", 0.2, Range{.min = 0.025, .max = 30, .unit = "seconds"});
+  if (in.kind("unit") == TomlTable::Kind::integer && *in.integer("unit") == 0)
+    in.fail("unit", where + ": unit = 0 is the Modbus broadcast address",
+            "a controller never replies to a broadcast, so goniod could not confirm any command: give the "
+            "controller's own address, 1..247");
   axis.unit = static_cast<int>(in.integer("unit", Required("give the Modbus unit id of the axis, 1..247"), IntRange{1, 247}));
-  if (const auto profile = in.string("profile")) {
-    if (std::find(kProfiles.begin(), kProfiles.end(), *profile) == kProfiles.end())
-      in.fail("profile", where + ": unknown register profile \"" + *profile + "\"",
-              "known profiles: " + join(kProfiles) + " (docs/register-map.md)");
-    axis.profile = *profile;
-  }
-  axis.word_order = in.choice("word_order", kWordOrders, WordOrder::high_first);
+  read_controller(in, where, axis);
 
   const double steps_per_degree = in.number(
       "steps_per_degree", Required("give the controller's steps per degree, e.g. 1000.0"), Range::positive("steps per degree"));
@@ -144,6 +217,11 @@ AxisConfig read_axis(const TomlTable& in, AxisPlaces& places) {
     in.fail("home_position", where + ": home_position lies outside the hard_limits",
             "put the home switch between the limit switches");
   axis.absolute_encoder = in.boolean("absolute_encoder", false);
+  // The Applied Motion map has no homed flag: the strategy knows a drive is homed only after a
+  // homing it commanded, which goniod skips for an absolute-encoder axis.
+  if (axis.absolute_encoder && axis.controller.family == "applied-motion")
+    in.fail("absolute_encoder", where + ": absolute_encoder = true with the applied-motion family",
+            "the drive reports no homed state, so goniod homes it: set absolute_encoder = false");
   axis.backlash = in.number("backlash", 0.0, Range::non_negative("degrees")) * kDegree;
   axis.backlash_side = in.choice("backlash_side", kBacklashSides, BacklashSide::below);
   // Default: 0.005 deg, but never less than the one step the window register can hold.
@@ -291,6 +369,28 @@ std::string same_link(AxisDriver driver, const std::string& endpoint) { return n
 std::string same_tcp(const std::string& endpoint) { return normalised_endpoint(AxisDriver::modbus_tcp, endpoint); }
 std::string same_path(const std::string& endpoint) { return normalised_endpoint(AxisDriver::modbus_rtu, endpoint); }
 
+// Two axes on one link (one RTU line, one TCP connection) share its settings: they must agree.
+void check_same_line(const TomlTable& in, const AxisConfig& first, const AxisConfig& second) {
+  auto refuse = [&](const char* key, const std::string& a, const std::string& b) {
+    in.fail(in.has(key) ? key : "endpoint",
+            "axes '" + first.name + "' and '" + second.name + "' share the link " + second.endpoint + " but " + key +
+                " differs (" + a + " and " + b + ")",
+            std::string("one link has one ") + key + ": give both axes the same");
+  };
+  auto seconds = [](std::optional<double> v) { return v ? format_number(*v) + " s" : std::string("the default"); };
+  if (first.response_timeout != second.response_timeout)
+    refuse("response_timeout", seconds(first.response_timeout), seconds(second.response_timeout));
+  if (first.driver != AxisDriver::modbus_rtu) return;
+  if (first.baud != second.baud) refuse("baud", std::to_string(first.baud), std::to_string(second.baud));
+  if (first.parity != second.parity)
+    refuse("parity", name_of(kParities, first.parity), name_of(kParities, second.parity));
+  if (first.data_bits != second.data_bits)
+    refuse("data_bits", std::to_string(first.data_bits), std::to_string(second.data_bits));
+  if (first.stop_bits != second.stop_bits)
+    refuse("stop_bits", std::to_string(first.stop_bits), std::to_string(second.stop_bits));
+  if (first.frame_gap != second.frame_gap) refuse("frame_gap", seconds(first.frame_gap), seconds(second.frame_gap));
+}
+
 Rig read_rig(const TomlTable& root) {
   Rig rig;
   rig.source_name = root.file();
@@ -332,6 +432,8 @@ Rig read_rig(const TomlTable& root) {
                          std::to_string(axis.unit),
                      "give each axis on one controller link its own unit id");
       }
+      if (other.driver == axis.driver && same_link(other.driver, other.endpoint) == same_link(axis.driver, axis.endpoint))
+        check_same_line(axis_tables[i], other, axis);
     }
   }
   std::vector<AxisRole> required = {AxisRole::sample_rotation, AxisRole::detector_arm};
@@ -470,9 +572,17 @@ nlohmann::ordered_json axis_json(const AxisConfig& axis) {
   j["role"] = to_string(axis.role);
   j["driver"] = to_string(axis.driver);
   j["endpoint"] = axis.endpoint;
-  if (axis.driver == AxisDriver::modbus_rtu) j["baud"] = axis.baud;
+  if (axis.driver == AxisDriver::modbus_rtu) {
+    j["baud"] = axis.baud;
+    j["parity"] = name_of(kParities, axis.parity);
+    j["data_bits"] = axis.data_bits;
+    j["stop_bits"] = axis.stop_bits;
+    if (axis.frame_gap) j["frame_gap"] = *axis.frame_gap;
+  }
+  j["response_timeout"] = axis.response_timeout;
   j["unit"] = axis.unit;
   j["profile"] = axis.profile;
+  if (!axis.profile_file.empty()) j["profile_file"] = axis.profile_file;
   j["word_order"] = to_string(axis.word_order);
   j["steps_per_degree"] = clean(axis.steps_per_radian * kDegree);
   j["speed"] = degrees(axis.speed);
@@ -485,6 +595,7 @@ nlohmann::ordered_json axis_json(const AxisConfig& axis) {
   j["backlash_side"] = to_string(axis.backlash_side);
   j["in_position_window"] = degrees(axis.in_position_window);
   j["settle"] = axis.settle;
+  if (!axis.overrides.empty()) j["overrides"] = to_json(axis.overrides);
   return j;
 }
 
@@ -583,8 +694,12 @@ std::string toml_value(const nlohmann::ordered_json& value) {
   return "\"?\"";
 }
 
-void write_table(std::ostringstream& out, const nlohmann::ordered_json& table) {
-  for (const auto& [key, value] : table.items()) out << key << " = " << toml_value(value) << "\n";
+// Nested objects (an axis's overrides) become dotted keys: overrides.registers.position.address = 6.
+void write_table(std::ostringstream& out, const nlohmann::ordered_json& table, const std::string& prefix = "") {
+  for (const auto& [key, value] : table.items()) {
+    if (value.is_object()) write_table(out, value, prefix + key + ".");
+    else out << prefix << key << " = " << toml_value(value) << "\n";
+  }
 }
 
 }  // namespace
@@ -649,7 +764,6 @@ const char* to_string(Kinematics value) { return name_of(kKinematics, value); }
 const char* to_string(AxisRole value) { return name_of(kRoles, value); }
 const char* to_string(AxisDriver value) { return name_of(kDrivers, value); }
 const char* to_string(BacklashSide value) { return name_of(kBacklashSides, value); }
-const char* to_string(WordOrder value) { return name_of(kWordOrders, value); }
 const char* to_string(ForbiddenKind value) { return name_of(kForbiddenKinds, value); }
 const char* to_string(DetectorTransport value) { return name_of(kTransports, value); }
 const char* to_string(LitFrom value) { return name_of(kLitFrom, value); }

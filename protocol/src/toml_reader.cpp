@@ -443,6 +443,36 @@ std::optional<std::vector<std::size_t>> TomlTable::choice_indices(std::string_vi
   return indices;
 }
 
+TomlTable::Kind TomlTable::kind(std::string_view key) const {
+  const toml::node* node = state_->table->get(key);
+  if (!node) return Kind::absent;
+  switch (node->type()) {
+    case toml::node_type::string: return Kind::string;
+    case toml::node_type::integer: return Kind::integer;
+    case toml::node_type::floating_point: return Kind::floating;
+    case toml::node_type::boolean: return Kind::boolean;
+    case toml::node_type::array: return Kind::array;
+    case toml::node_type::table: return Kind::table;
+    default: return Kind::other;
+  }
+}
+
+std::optional<TomlTable> TomlTable::open_table(std::string_view key) const {
+  const toml::node* node = state_->table->get(key);
+  if (!node) return std::nullopt;
+  const std::string sub_name = state_->root ? std::string(key) : state_->name + "." + std::string(key);
+  if (!node->is_table())
+    fail(key, "'" + std::string(key) + "' in [" + state_->name + "] is " + type_name(*node) + ", expected a table",
+         "write it as [" + sub_name + "]");
+  auto state = std::make_shared<State>();
+  state->document = state_->document;
+  state->table = node->as_table();
+  state->file = state_->file;
+  state->name = sub_name;
+  state->fallback = place(key);
+  return TomlTable(std::move(state));
+}
+
 std::optional<TomlTable> TomlTable::table(std::string_view key, const std::vector<std::string>& known) const {
   const toml::node* node = state_->table->get(key);
   if (!node) return std::nullopt;

@@ -6,6 +6,9 @@
 #include <sstream>
 #include <stdexcept>
 
+#include "front_end.hpp"
+#include "gonio/protocol/profile_file.hpp"
+
 namespace gonio::sim {
 namespace {
 
@@ -13,30 +16,16 @@ namespace {
 // and far above the rounding of the analytic profile.
 constexpr double position_slack = 1e-9;
 
-std::uint16_t clamp_u16(double value) {
-  return static_cast<std::uint16_t>(std::clamp(std::llround(value), 0LL, 65535LL));
-}
-
-std::uint32_t clamp_u32(double value) {
-  return static_cast<std::uint32_t>(std::clamp(std::llround(value), 0LL, 4294967295LL));
-}
-
-std::int32_t clamp_i32(double value) {
-  // Positions past the i32 range are not representable on the wire: saturate, never wrap.
-  if (!(value > -2147483648.0)) return std::numeric_limits<std::int32_t>::min();
-  if (!(value < 2147483647.0)) return std::numeric_limits<std::int32_t>::max();
-  return static_cast<std::int32_t>(std::llround(value));
-}
-
-bool writable(int address) {
-  return address == reg::control || address == reg::target || address == reg::target + 1 ||
-         (address >= reg::speed && address <= reg::window);
-}
-
-constexpr char ident_text[9] = "GOAX-100";
-constexpr std::uint16_t firmware_version = 103;
-
 }  // namespace
+
+const profile::ControllerProfile& default_controller_profile() {
+  static const profile::ControllerProfile p = [] {
+    auto builtin = protocol::builtin_profile("gonio-default");
+    if (!builtin) throw std::logic_error("the built-in profile gonio-default is missing (profiles/gonio-default.toml)");
+    return *builtin;
+  }();
+  return p;
+}
 
 std::optional<std::string> SimAxisConfig::validate() const {
   std::ostringstream error;
@@ -69,11 +58,18 @@ SimAxis::SimAxis(SimAxisConfig config, const VirtualClock& clock, CommandLog* lo
     : config_(std::move(config)), clock_(clock), log_(log), faults_(faults) {
   if (const auto error = config_.validate())
     throw std::invalid_argument(*error);
+  front_ = FrontEnd::make(config_);
   noise_state_ = config_.seed ^ (0x5851f42d4c957f2dULL * static_cast<std::uint64_t>(config_.unit));
   rest_motor_ = rest_load_ = config_.initial_position;
   t_command_ = clock_.now();
-  power_up_registers(ctl_, rest_load_);
+  ctl_.regs.assign(front_->register_count(), 0);
+  ctl_.physical_target = rest_load_;
+  front_->power_up(ctl_);
 }
+
+SimAxis::~SimAxis() = default;
+
+int SimAxis::too_many_registers_exception() const { return front_->too_many_registers(); }
 
 // ---------------------------------------------------------------------------------------------
 // Motion profile
@@ -118,10 +114,12 @@ double SimAxis::motion_end() const {
 
 // Plans a profile from the motor state at `now` to `physical_target`:
 // if the target lies behind the stopping point, decelerate to rest first, then rest to rest;
-// otherwise from speed u: v_peak = min(v_max, sqrt((2 a d + u^2) / 2)), cruise, decelerate.
-void SimAxis::plan_locked(double now, double physical_target) {
-  const double speed = get32(ctl_, reg::speed) / config_.steps_per_degree;
-  const double accel = get32(ctl_, reg::accel) / config_.steps_per_degree;
+// otherwise from speed u: v_peak = min(v_max, sqrt((d + u^2/2a) / (1/2a + 1/2d'))), cruise,
+// decelerate (a: acceleration, d': deceleration; with a = d' this is sqrt((2 a d + u^2) / 2)).
+void SimAxis::plan_locked(double now, double physical_target, const Limits& limits) {
+  const double speed = limits.speed;
+  const double accel = limits.accel;
+  const double decel = limits.decel;
   double x = motor_at(now);
   double v = velocity_at(now);
   double load = load_at(now);
@@ -141,9 +139,9 @@ void SimAxis::plan_locked(double now, double physical_target) {
   if (v != 0.0) {
     const double direction = v > 0 ? 1.0 : -1.0;
     const double ahead = (physical_target - x) * direction;
-    const double stopping = v * v / (2 * accel);
+    const double stopping = v * v / (2 * decel);
     if (ahead < stopping) {  // overshoots: stop first, then come back from rest
-      push(v, -direction * accel, std::abs(v) / accel);
+      push(v, -direction * decel, std::abs(v) / decel);
       v = 0.0;
     }
   }
@@ -151,13 +149,16 @@ void SimAxis::plan_locked(double now, double physical_target) {
   if (distance > 0) {
     const double direction = physical_target > x ? 1.0 : -1.0;
     const double u = std::abs(v);  // toward the target (or zero)
-    const double peak = std::min(speed, std::sqrt((2 * accel * distance + u * u) / 2));
+    const double reachable = accel == decel ? std::sqrt((2 * accel * distance + u * u) / 2)
+                                            : std::sqrt((distance + u * u / (2 * accel)) /
+                                                        (1 / (2 * accel) + 1 / (2 * decel)));
+    const double peak = std::min(speed, reachable);
     const double d1 = std::abs(peak * peak - u * u) / (2 * accel);
-    const double d3 = peak * peak / (2 * accel);
+    const double d3 = peak * peak / (2 * decel);
     const double cruise = std::max(0.0, distance - d1 - d3);
     push(direction * u, direction * (peak >= u ? accel : -accel), std::abs(peak - u) / accel);
     push(direction * peak, 0.0, cruise / peak);
-    push(direction * peak, -direction * accel, peak / accel);
+    push(direction * peak, -direction * decel, peak / decel);
   }
   // The last segment ends at rest exactly on the target (the formula only rounds).
   rest_motor_ = segments_.empty() ? x : physical_target;
@@ -209,8 +210,8 @@ void SimAxis::check_limits_locked() {
   }
 }
 
-void SimAxis::start_motion_locked(double now, double physical_target, bool homing) {
-  plan_locked(now, physical_target);
+void SimAxis::start_motion_locked(double now, double physical_target, bool homing, const Limits& limits) {
+  plan_locked(now, physical_target, limits);
   if (homing) {
     pending_ = Pending::homed;
     pending_time_ = motion_end();
@@ -231,70 +232,83 @@ void SimAxis::start_motion_locked(double now, double physical_target, bool homin
     case FaultKind::axis_reboot: pending_ = Pending::reboot; break;
     case FaultKind::axis_stall: pending_ = Pending::stall; break;
     case FaultKind::axis_limit: pending_ = up ? Pending::limit_high : Pending::limit_low; break;
+    case FaultKind::axis_alarm:
+      pending_ = Pending::alarm;
+      pending_alarm_ = fault->alarm;
+      break;
     default: pending_ = Pending::none; break;
+  }
+}
+
+// One deceleration segment from the current speed to rest (a stop command).
+void SimAxis::decelerate_locked(double now, double decel) {
+  const double v = velocity_at(now);
+  const double x = motor_at(now), load = load_at(now);
+  segments_.clear();
+  load_start_.clear();
+  t_command_ = now;
+  pending_ = Pending::none;
+  rest_motor_ = x;
+  rest_load_ = load;
+  if (v != 0.0) {
+    segments_.push_back({now, x, v, v > 0 ? -decel : decel, std::abs(v) / decel});
+    load_start_.push_back(load);
+    rest_motor_ = x + v * std::abs(v) / (2 * decel);
+    rest_load_ = std::clamp(load, rest_motor_, rest_motor_ + config_.backlash);
+    check_limits_locked();
   }
 }
 
 // ---------------------------------------------------------------------------------------------
 // Controller state
 
-void SimAxis::power_up_registers(Controller& c, double load) const {
-  std::fill(std::begin(c.regs), std::end(c.regs), std::uint16_t{0});
-  const double spd = config_.steps_per_degree;
-  set32(c, reg::target, static_cast<std::uint32_t>(clamp_i32((load - c.origin) * spd)));
-  set32(c, reg::speed, clamp_u32(config_.speed * spd));
-  set32(c, reg::accel, clamp_u32(config_.acceleration * spd));
-  set32(c, reg::home_offset, static_cast<std::uint32_t>(clamp_i32(config_.home_position * spd)));
-  c.regs[reg::window] = clamp_u16(config_.in_position_window * spd);
-  c.physical_target = load;
-}
-
-std::uint32_t SimAxis::get32(const Controller& c, int address) const {
-  const std::uint32_t first = c.regs[address], second = c.regs[address + 1];
-  return config_.high_word_first ? (first << 16) | second : (second << 16) | first;
-}
-
-void SimAxis::set32(Controller& c, int address, std::uint32_t value) const {
-  const auto high = static_cast<std::uint16_t>(value >> 16);
-  const auto low = static_cast<std::uint16_t>(value & 0xffffu);
-  c.regs[address] = config_.high_word_first ? high : low;
-  c.regs[address + 1] = config_.high_word_first ? low : high;
-}
-
 void SimAxis::apply_event(Controller& c, Pending event, double t) const {
-  auto latch = [&](std::uint16_t bit, AxisFaultCode code) {
-    c.latched = static_cast<std::uint16_t>(c.latched | bit);
-    if (c.fault_code == 0) c.fault_code = static_cast<std::uint16_t>(code);
+  using Cause = Controller::Cause;
+  auto latch = [&](bool Controller::*flag, Cause fault) {
+    c.*flag = true;
+    if (c.first_fault == Cause::none) c.first_fault = fault;
     c.homing = false;
+    c.jogging = false;
   };
   switch (event) {
     case Pending::none: break;
-    case Pending::limit_low: latch(status_bit::limit_low, AxisFaultCode::limit_low); break;
-    case Pending::limit_high: latch(status_bit::limit_high, AxisFaultCode::limit_high); break;
-    case Pending::stall: latch(status_bit::stall, AxisFaultCode::stall); break;
+    case Pending::limit_low: latch(&Controller::limit_low, Cause::limit_low); break;
+    case Pending::limit_high: latch(&Controller::limit_high, Cause::limit_high); break;
+    case Pending::stall: latch(&Controller::stall, Cause::stall); break;
+    case Pending::alarm:
+      if (std::find(c.alarms.begin(), c.alarms.end(), pending_alarm_) == c.alarms.end())
+        c.alarms.push_back(pending_alarm_);
+      c.homing = false;
+      c.jogging = false;
+      break;
     case Pending::reboot: {
       // Power-up: the incremental encoder counts from zero where the load stands.
       c.origin = load_at(t);
       c.homed = false;
       c.homing = false;
+      c.jogging = false;
+      c.stopping = false;
       c.rebooted = true;
-      c.latched = 0;
-      c.fault_code = static_cast<std::uint16_t>(AxisFaultCode::rebooted);
+      c.stall = c.limit_low = c.limit_high = false;
+      c.alarms.clear();
+      c.first_fault = Cause::rebooted;
       c.move_count = 0;
-      power_up_registers(c, c.origin);
+      c.physical_target = c.origin;
+      std::fill(c.regs.begin(), c.regs.end(), std::uint16_t{0});
+      front_->power_up(c);
       break;
     }
     case Pending::homed: {
-      const double offset = static_cast<std::int32_t>(get32(c, reg::home_offset)) /
-                            config_.steps_per_degree;
-      c.origin = config_.home_position - offset;
+      c.origin = config_.home_position - front_->home_reading(c);
       c.homed = true;
       c.homing = false;
       c.physical_target = config_.home_position;
-      set32(c, reg::target, get32(c, reg::home_offset));
+      front_->homed(c);
       break;
     }
   }
+  if (event == Pending::limit_low || event == Pending::limit_high || event == Pending::stall || event == Pending::alarm)
+    front_->faulted(c);
 }
 
 void SimAxis::settle_locked(double now) {
@@ -303,6 +317,8 @@ void SimAxis::settle_locked(double now) {
     pending_ = Pending::none;
     apply_event(ctl_, event, pending_time_);
   }
+  if (ctl_.stopping && now >= motion_end()) ctl_.stopping = false;
+  if (ctl_.jogging && now >= motion_end()) ctl_.jogging = false;
 }
 
 SimAxisState SimAxis::evaluate(const Controller& c, double t) const {
@@ -314,26 +330,15 @@ SimAxisState SimAxis::evaluate(const Controller& c, double t) const {
   s.target = c.physical_target - c.origin;
   s.velocity = velocity_at(t);
   s.moving = t < motion_end();
-  const double window = c.regs[reg::window] / config_.steps_per_degree;
   s.in_position = !s.moving && !c.homing &&
-                  std::abs(s.load - c.physical_target) <= window + position_slack;
+                  std::abs(s.load - c.physical_target) <= front_->window(c) + position_slack;
   s.homed = c.homed;
   s.homing = c.homing;
-  s.fault_code = c.fault_code;
+  s.enabled = c.enabled;
   s.move_count = c.move_count;
   s.motion_start = t_command_;
   s.motion_end = motion_end();
-  std::uint16_t status = c.latched;
-  if (s.moving) status |= status_bit::moving;
-  if (s.in_position) status |= status_bit::in_position;
-  if (c.homed) status |= status_bit::homed;
-  if (s.motor <= config_.hard_min + position_slack) status |= status_bit::limit_low;
-  if (s.motor >= config_.hard_max - position_slack) status |= status_bit::limit_high;
-  if (std::abs(s.load - config_.home_position) <= 0.5 * config_.home_switch_width + position_slack)
-    status |= status_bit::home_switch;
-  if (c.latched != 0 || c.fault_code != 0) status |= status_bit::fault_latched;
-  if (c.rebooted) status |= status_bit::rebooted;
-  s.status = status;
+  front_->decorate(c, s);
   return s;
 }
 
@@ -383,138 +388,96 @@ void SimAxis::log_locked(double t, double target_deg, const char* kind) {
 }
 
 // ---------------------------------------------------------------------------------------------
-// Commands and registers
-
-int SimAxis::command_locked(ControlCode code, double now) {
-  settle_locked(now);
-  const double spd = config_.steps_per_degree;
-  const bool latched = ctl_.latched != 0 || ctl_.fault_code != 0;
-  switch (code) {
-    case ControlCode::move: {
-      if (latched || ctl_.homing) return modbus_exception::busy;
-      const double target =
-          static_cast<std::int32_t>(get32(ctl_, reg::target)) / spd;  // controller degrees
-      log_locked(now, target, "move");
-      ctl_.move_count = static_cast<std::uint16_t>(ctl_.move_count + 1);  // wraps, as documented
-      ctl_.physical_target = target + ctl_.origin;
-      start_motion_locked(now, ctl_.physical_target, false);
-      return 0;
-    }
-    case ControlCode::home: {
-      if (latched || ctl_.homing) return modbus_exception::busy;
-      log_locked(now, static_cast<std::int32_t>(get32(ctl_, reg::home_offset)) / spd, "home");
-      ctl_.homing = true;
-      ctl_.physical_target = config_.home_position;
-      start_motion_locked(now, config_.home_position, true);
-      settle_locked(now);  // already on the switch: homed at once
-      return 0;
-    }
-    case ControlCode::stop: {
-      const double v = velocity_at(now);
-      const double accel = get32(ctl_, reg::accel) / spd;
-      const double x = motor_at(now), load = load_at(now);
-      segments_.clear();
-      load_start_.clear();
-      t_command_ = now;
-      pending_ = Pending::none;
-      rest_motor_ = x;
-      rest_load_ = load;
-      if (v != 0.0) {  // one deceleration segment from speed v to rest
-        segments_.push_back({now, x, v, v > 0 ? -accel : accel, std::abs(v) / accel});
-        load_start_.push_back(load);
-        rest_motor_ = x + v * std::abs(v) / (2 * accel);
-        rest_load_ = std::clamp(load, rest_motor_, rest_motor_ + config_.backlash);
-        check_limits_locked();
-      }
-      ctl_.homing = false;  // the target stays: a stopped axis short of it is not in position
-      log_locked(now, rest_load_ - ctl_.origin, "stop");
-      return 0;
-    }
-    case ControlCode::clear_faults:
-      ctl_.latched = 0;
-      ctl_.fault_code = 0;
-      ctl_.rebooted = false;
-      return 0;
-    case ControlCode::estop: {
-      cut_at_locked(now);
-      pending_ = Pending::none;
-      ctl_.homing = false;
-      log_locked(now, rest_load_ - ctl_.origin, "estop");
-      return 0;
-    }
-  }
-  return modbus_exception::illegal_value;
-}
+// Registers and commands: the family's front end, under the axis lock
 
 int SimAxis::control(ControlCode code) {
   std::lock_guard lock(mutex_);
-  const auto raw = static_cast<std::uint16_t>(code);
-  if (raw < 1 || raw > 5) return modbus_exception::illegal_value;
-  return command_locked(code, clock_.now());
+  const double now = clock_.now();
+  settle_locked(now);
+  return front_->control(*this, now, code);
 }
 
 int SimAxis::move_to(double target_deg) {
   std::lock_guard lock(mutex_);
   const double now = clock_.now();
   settle_locked(now);
-  if (ctl_.latched != 0 || ctl_.fault_code != 0 || ctl_.homing) return modbus_exception::busy;
-  set32(ctl_, reg::target,
-        static_cast<std::uint32_t>(clamp_i32(target_deg * config_.steps_per_degree)));
-  return command_locked(ControlCode::move, now);
+  return front_->move_to(*this, now, target_deg);
 }
 
 int SimAxis::read_registers(int address, int count, std::uint16_t* out) {
-  const bool in_main = address >= 0 && address + count <= reg::main_count;
-  const bool in_ident = address >= reg::ident && address + count <= reg::ident + reg::ident_count;
-  if (count < 1 || !(in_main || in_ident)) return modbus_exception::illegal_address;
   std::lock_guard lock(mutex_);
   const double now = clock_.now();
   settle_locked(now);
-  const SimAxisState s = evaluate(ctl_, now);
-  Controller view = ctl_;
-  if (address <= reg::position + 1 && address + count > reg::position) {
-    double reading = s.load + config_.encoder_noise * gaussian();
-    if (s.moving) reading += config_.following_error * gaussian();
-    set32(view, reg::position,
-          static_cast<std::uint32_t>(clamp_i32((reading - ctl_.origin) * config_.steps_per_degree)));
-  }
-  view.regs[reg::control] = 0;
-  view.regs[reg::status] = s.status;
-  view.regs[reg::fault_code] = s.fault_code;
-  view.regs[reg::move_count] = s.move_count;
-  for (int i = 0; i < count; ++i) {
-    const int a = address + i;
-    if (a < reg::main_count) {
-      out[i] = view.regs[a];
-    } else if (a < reg::ident + 4) {
-      const int k = 2 * (a - reg::ident);
-      out[i] = static_cast<std::uint16_t>((static_cast<unsigned char>(ident_text[k]) << 8) |
-                                          static_cast<unsigned char>(ident_text[k + 1]));
-    } else {
-      out[i] = firmware_version;
-    }
-  }
-  return 0;
+  return front_->read(*this, now, address, count, out);
 }
 
 int SimAxis::write_registers(int address, int count, const std::uint16_t* values) {
-  if (count < 1 || address < 0) return modbus_exception::illegal_address;
-  for (int i = 0; i < count; ++i)
-    if (!writable(address + i)) return modbus_exception::illegal_address;
   std::lock_guard lock(mutex_);
   const double now = clock_.now();
   settle_locked(now);
-  if (address == reg::control) {  // CONTROL is followed by read-only STATUS: always alone
-    const std::uint16_t code = values[0];
-    if (code < 1 || code > 5) return modbus_exception::illegal_value;
-    return command_locked(static_cast<ControlCode>(code), now);
-  }
-  Controller staged = ctl_;
-  for (int i = 0; i < count; ++i) staged.regs[address + i] = values[i];
-  if (get32(staged, reg::speed) == 0 || get32(staged, reg::accel) == 0)
-    return modbus_exception::illegal_value;  // a zero speed or acceleration could never move
-  std::copy(std::begin(staged.regs), std::end(staged.regs), std::begin(ctl_.regs));
-  return 0;
+  return front_->write(*this, now, address, count, values);
+}
+
+// ---------------------------------------------------------------------------------------------
+// The model's operations for the front ends
+
+void FrontEnd::begin_move(SimAxis& a, double now, double target, const SimAxis::Limits& limits, const char* kind) {
+  SimAxis::Controller& c = a.ctl_;
+  a.log_locked(now, target, kind);
+  c.move_count = static_cast<std::uint16_t>(c.move_count + 1);  // wraps, as documented
+  c.physical_target = target + c.origin;
+  c.stopping = false;
+  a.start_motion_locked(now, c.physical_target, false, limits);
+}
+
+void FrontEnd::begin_home(SimAxis& a, double now, double logged_target, const SimAxis::Limits& limits) {
+  SimAxis::Controller& c = a.ctl_;
+  a.log_locked(now, logged_target, "home");
+  c.homing = true;
+  c.stopping = false;
+  c.physical_target = a.config_.home_position;
+  a.start_motion_locked(now, a.config_.home_position, true, limits);
+  a.settle_locked(now);  // already on the switch: homed at once
+}
+
+void FrontEnd::decelerate(SimAxis& a, double now, double decel) {
+  SimAxis::Controller& c = a.ctl_;
+  const bool was_moving = now < a.motion_end();
+  a.decelerate_locked(now, decel);
+  c.homing = false;  // the target stays: a stopped axis short of it is not in position
+  c.stopping = was_moving;
+  a.log_locked(now, a.rest_load_ - c.origin, "stop");
+}
+
+void FrontEnd::halt(SimAxis& a, double now, const char* kind) {
+  SimAxis::Controller& c = a.ctl_;
+  a.cut_at_locked(now);
+  a.pending_ = SimAxis::Pending::none;
+  c.homing = false;
+  c.jogging = false;
+  c.stopping = false;
+  a.log_locked(now, a.rest_load_ - c.origin, kind);
+}
+
+void FrontEnd::clear_faults(SimAxis& a) {
+  SimAxis::Controller& c = a.ctl_;
+  c.stall = c.limit_low = c.limit_high = false;
+  c.alarms.clear();
+  c.first_fault = SimAxis::Controller::Cause::none;
+  c.rebooted = false;
+}
+
+double FrontEnd::encoder_reading(SimAxis& a, const SimAxisState& s) {
+  double reading = s.load + a.config_.encoder_noise * a.gaussian();
+  if (s.moving) reading += a.config_.following_error * a.gaussian();
+  return reading - a.ctl_.origin;
+}
+
+void FrontEnd::set_position(SimAxis& a, double now, double position) {
+  SimAxis::Controller& c = a.ctl_;
+  const double target = c.physical_target - c.origin;
+  c.origin = a.load_at(now) - position;
+  c.physical_target = target + c.origin;
 }
 
 }  // namespace gonio::sim

@@ -19,6 +19,7 @@ constexpr KindName kind_names[] = {
     {FaultKind::axis_reboot, "axis.reboot"},
     {FaultKind::axis_stall, "axis.stall"},
     {FaultKind::axis_limit, "axis.limit"},
+    {FaultKind::axis_alarm, "axis.alarm"},
     {FaultKind::detector_disconnect, "detector.disconnect"},
     {FaultKind::detector_garble, "detector.garble"},
     {FaultKind::detector_truncate, "detector.truncate"},
@@ -56,7 +57,8 @@ bool unit_applies(FaultKind kind) {
   return site == FaultSite::modbus || site == FaultSite::axis;
 }
 
-const std::vector<std::string> kFaultKeys = {"kind", "unit", "after", "count", "probability", "code", "duration", "rate"};
+const std::vector<std::string> kFaultKeys = {"kind", "unit", "after", "count", "probability", "code", "duration", "rate",
+                                             "alarm"};
 constexpr std::int64_t kMaxEvent = std::int64_t{1} << 53;  // events are counted exactly in a double too
 
 Fault parse_fault(const protocol::TomlTable& in) {
@@ -67,7 +69,8 @@ Fault parse_fault(const protocol::TomlTable& in) {
   // Keys of one kind only: refused on another, where they would be silently meaningless.
   const std::pair<const char*, FaultKind> kind_keys[] = {{"code", FaultKind::modbus_exception},
                                                          {"duration", FaultKind::detector_disconnect},
-                                                         {"rate", FaultKind::source_drift}};
+                                                         {"rate", FaultKind::source_drift},
+                                                         {"alarm", FaultKind::axis_alarm}};
   for (const auto& [key, wanted] : kind_keys)
     if (in.has(key) && fault.kind != wanted)
       in.fail(key, std::string("key ") + key + " does not apply to " + to_string(fault.kind),
@@ -90,6 +93,11 @@ Fault parse_fault(const protocol::TomlTable& in) {
     if (has_after || has_count || probability || fault.unit)
       in.fail("source.drift takes only a rate", "remove unit, after, count and probability");
   }
+  if (fault.kind == FaultKind::axis_alarm) {
+    // Which alarms exist is the axis's profile's: gonio-sim checks the name against it.
+    fault.alarm = in.string("alarm", protocol::Required("axis.alarm needs the alarm it raises, e.g. alarm = \"over_current\" "
+                                                        "(a key of the profile's [alarm_bits])"));
+  }
   if (!unit_applies(fault.kind)) fault.unit.reset();  // detector kinds: the unit is ignored
   return fault;
 }
@@ -107,6 +115,7 @@ FaultSite site_of(FaultKind kind) {
     case FaultKind::axis_reboot:
     case FaultKind::axis_stall:
     case FaultKind::axis_limit:
+    case FaultKind::axis_alarm:
       return FaultSite::axis;
     case FaultKind::detector_disconnect:
     case FaultKind::detector_garble:

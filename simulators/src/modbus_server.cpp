@@ -66,10 +66,15 @@ struct ModbusServer::Listener {
   std::vector<int> clients;
   int master_fd = -1, slave_fd = -1;  // rtu: the server end and a held-open client end
   int baud = 0;
+  RtuLineSettings line;
   std::vector<SimAxis*> axes;
   ModbusEndpoint endpoint;
   std::thread thread;
-  std::atomic<std::uint64_t> requests{0}, replies{0}, exceptions{0}, faults{0}, connections{0};
+  std::atomic<std::uint64_t> requests{0}, replies{0}, exceptions{0}, faults{0}, connections{0}, bad_frames{0},
+      unheard{0};
+
+  // Bits of one character on the line: start, data, parity, stop.
+  int bits_per_character() const { return 1 + line.data_bits + (line.parity == 'N' ? 0 : 1) + line.stop_bits; }
 
   ~Listener() {
     for (int fd : clients) ::close(fd);
@@ -90,80 +95,99 @@ namespace {
 
 enum class Outcome { keep, close };
 
-// Decodes one request (libmodbus has checked its framing and CRC), runs it on the axis and
-// sends the reply, applying any scripted fault.
+// One request's PDU on one axis (not broadcast, no fault): the reply PDU.
+std::vector<std::uint8_t> execute(SimAxis& axis, int function, const std::uint8_t* pdu, int pdu_length) {
+  std::vector<std::uint8_t> reply;
+  auto exception = [&](int code) {
+    reply = {static_cast<std::uint8_t>(function | 0x80), static_cast<std::uint8_t>(code)};
+  };
+  const int max = axis.max_registers();
+  if (!axis.accepts_function(function)) {
+    exception(modbus_exception::illegal_function);
+  } else if (function == 0x03 && pdu_length == 5) {
+    const int address = word_at(pdu + 1), count = word_at(pdu + 3);
+    std::uint16_t values[125];
+    if (count < 1 || count > 125) {
+      exception(count > max ? axis.too_many_registers_exception() : modbus_exception::illegal_value);
+    } else if (count > max) {
+      exception(axis.too_many_registers_exception());
+    } else if (const int code = axis.read_registers(address, count, values); code != 0) {
+      exception(code);
+    } else {
+      reply = {0x03, static_cast<std::uint8_t>(2 * count)};
+      for (int i = 0; i < count; ++i) put_word(reply, values[i]);
+    }
+  } else if (function == 0x06 && pdu_length == 5) {
+    const int address = word_at(pdu + 1);
+    const auto value = static_cast<std::uint16_t>(word_at(pdu + 3));
+    if (const int code = axis.write_registers(address, 1, &value); code != 0) {
+      exception(code);
+    } else {
+      reply.assign(pdu, pdu + 5);  // echo of address and value
+    }
+  } else if (function == 0x10 && pdu_length >= 6) {
+    const int address = word_at(pdu + 1), count = word_at(pdu + 3), bytes = pdu[5];
+    std::uint16_t values[123];
+    if (count < 1 || count > 123 || bytes != 2 * count || pdu_length != 6 + bytes) {
+      exception(count > max ? axis.too_many_registers_exception() : modbus_exception::illegal_value);
+    } else if (count > max) {
+      exception(axis.too_many_registers_exception());
+    } else {
+      for (int i = 0; i < count; ++i) values[i] = static_cast<std::uint16_t>(word_at(pdu + 6 + 2 * i));
+      if (const int code = axis.write_registers(address, count, values); code != 0) {
+        exception(code);
+      } else {
+        reply.assign(pdu, pdu + 5);  // function, address, count
+      }
+    }
+  } else {
+    exception(modbus_exception::illegal_function);
+  }
+  return reply;
+}
+
+// Decodes one request (framing and CRC checked), runs it on the axis of its unit and sends the
+// reply, applying any scripted fault.
 Outcome handle_request(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript* faults,
                        const ModbusServerOptions& options, int fd, const std::uint8_t* req,
                        int length) {
   const int header = l.tcp ? 7 : 1;  // MBAP header / slave address
   const int checksum = l.tcp ? 0 : 2;
   if (length < header + 1 + checksum) return Outcome::keep;
-  ++l.requests;
   const int unit = req[header - 1];
   const int function = req[header];
   const std::uint8_t* pdu = req + header;
   const int pdu_length = length - header - checksum;
 
-  std::vector<std::uint8_t> reply;  // the PDU: function code and data
-  auto exception = [&](int code) {
-    reply = {static_cast<std::uint8_t>(function | 0x80), static_cast<std::uint8_t>(code)};
-  };
-
   SimAxis* axis = l.axis_for(unit);
-  const bool broadcast = !l.tcp && unit == 0;  // RTU broadcast: act, never reply
-  if (broadcast && !l.axes.empty()) axis = l.axes.front();
+  const bool broadcast = !l.tcp && unit == 0;  // RTU broadcast: every slave acts, none replies
+  if (broadcast) {
+    ++l.requests;
+    for (SimAxis* each : l.axes) (void)execute(*each, function, pdu, pdu_length);
+    return Outcome::keep;
+  }
+  // RTU: a frame for a unit this line does not have is another slave's: silence.
+  if (!l.tcp && !axis) return Outcome::keep;
+  ++l.requests;
+
+  std::vector<std::uint8_t> reply;  // the PDU: function code and data
   bool corrupt = false, lost_reply = false;
   if (!axis) {
-    exception(gateway_target_failed);
+    reply = {static_cast<std::uint8_t>(function | 0x80), static_cast<std::uint8_t>(gateway_target_failed)};
   } else {
     std::optional<Fault> fault;
-    if (faults && !broadcast) fault = faults->on_event(FaultSite::modbus, unit);
+    if (faults) fault = faults->on_event(FaultSite::modbus, unit);
     if (fault) ++l.faults;
     if (fault && fault->kind == FaultKind::modbus_timeout) return Outcome::keep;
     if (fault && fault->kind == FaultKind::modbus_drop) return l.tcp ? Outcome::close : Outcome::keep;
     if (fault && fault->kind == FaultKind::modbus_exception) {
-      exception(fault->code);
+      reply = {static_cast<std::uint8_t>(function | 0x80), static_cast<std::uint8_t>(fault->code)};
     } else {
       corrupt = fault && fault->kind == FaultKind::modbus_crc;
       lost_reply = fault && fault->kind == FaultKind::modbus_lost_reply;
-      if (function == 0x03 && pdu_length == 5) {
-        const int address = word_at(pdu + 1), count = word_at(pdu + 3);
-        std::uint16_t values[125];
-        if (count < 1 || count > 125) {
-          exception(modbus_exception::illegal_value);
-        } else if (const int code = axis->read_registers(address, count, values); code != 0) {
-          exception(code);
-        } else {
-          reply = {0x03, static_cast<std::uint8_t>(2 * count)};
-          for (int i = 0; i < count; ++i) put_word(reply, values[i]);
-        }
-      } else if (function == 0x06 && pdu_length == 5) {
-        const int address = word_at(pdu + 1);
-        const auto value = static_cast<std::uint16_t>(word_at(pdu + 3));
-        if (const int code = axis->write_registers(address, 1, &value); code != 0) {
-          exception(code);
-        } else {
-          reply.assign(pdu, pdu + 5);  // echo of address and value
-        }
-      } else if (function == 0x10 && pdu_length >= 6) {
-        const int address = word_at(pdu + 1), count = word_at(pdu + 3), bytes = pdu[5];
-        std::uint16_t values[123];
-        if (count < 1 || count > 123 || bytes != 2 * count || pdu_length != 6 + bytes) {
-          exception(modbus_exception::illegal_value);
-        } else {
-          for (int i = 0; i < count; ++i) values[i] = static_cast<std::uint16_t>(word_at(pdu + 6 + 2 * i));
-          if (const int code = axis->write_registers(address, count, values); code != 0) {
-            exception(code);
-          } else {
-            reply.assign(pdu, pdu + 5);  // function, address, count
-          }
-        }
-      } else {
-        exception(modbus_exception::illegal_function);
-      }
+      reply = execute(*axis, function, pdu, pdu_length);
     }
   }
-  if (broadcast) return Outcome::keep;
   if (lost_reply) return Outcome::keep;  // done, but the reply never reaches the master
   if (reply[0] & 0x80) ++l.exceptions; else ++l.replies;
 
@@ -184,9 +208,9 @@ Outcome handle_request(ModbusServer::Listener& l, const VirtualClock& clock, Fau
     if (corrupt) crc = static_cast<std::uint16_t>(crc ^ 0xFFFF);
     frame.push_back(static_cast<std::uint8_t>(crc & 0xff));
     frame.push_back(static_cast<std::uint8_t>(crc >> 8));
-    // The line time of request and reply, 10 bits a byte (8N1), plus a 3.5-character gap each.
+    // The line time of request and reply at the line's baud, plus a 3.5-character gap each.
     const double characters = static_cast<double>(length) + static_cast<double>(frame.size()) + 7.0;
-    clock.sleep_for(characters * 10.0 / l.baud);
+    clock.sleep_for(characters * l.bits_per_character() / l.baud);
   }
   if (!write_all(fd, frame.data(), frame.size(), l.tcp)) return Outcome::close;
   return Outcome::keep;
@@ -228,14 +252,82 @@ void serve_tcp(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript
   }
 }
 
+// The length of an RTU request frame from its first bytes (unit, function, ...), CRC included;
+// 0 while more bytes are needed to tell, -1 for a function whose requests have no known length.
+int rtu_request_length(const std::vector<std::uint8_t>& frame) {
+  if (frame.size() < 2) return 0;
+  switch (frame[1]) {
+    case 0x01: case 0x02: case 0x03: case 0x04: case 0x05: case 0x06: case 0x08:
+      return 8;
+    case 0x07: case 0x0B: case 0x0C: case 0x11:
+      return 4;
+    case 0x0F: case 0x10:
+      return frame.size() < 7 ? 0 : 9 + frame[6];
+    case 0x16:
+      return 10;
+    case 0x17:
+      return frame.size() < 11 ? 0 : 13 + frame[10];
+    default:
+      return -1;
+  }
+}
+
+// Whether the master's port (the pty's settings, which the master side reads back) has the
+// line's baud and stop bits.
+bool master_matches(const ModbusServer::Listener& l) {
+  termios tio{};
+  if (::tcgetattr(l.master_fd, &tio) != 0) return true;  // cannot tell: assume it does
+  const speed_t speed = ::cfgetospeed(&tio);
+  const bool two_stop = (tio.c_cflag & CSTOPB) != 0;
+  static const std::pair<int, speed_t> speeds[] = {
+      {1200, B1200},     {2400, B2400},     {4800, B4800},     {9600, B9600},     {19200, B19200},
+      {38400, B38400},   {57600, B57600},   {115200, B115200}, {230400, B230400}, {460800, B460800},
+      {500000, B500000}, {921600, B921600}, {1000000, B1000000}};
+  for (const auto& [baud, code] : speeds)
+    if (baud == l.line.baud) return speed == code && two_stop == (l.line.stop_bits == 2);
+  return two_stop == (l.line.stop_bits == 2);  // a baud termios has no code for: not checked
+}
+
 void serve_rtu(ModbusServer::Listener& l, const VirtualClock& clock, FaultScript* faults,
                const ModbusServerOptions& options, const std::atomic<bool>& stopping) {
-  std::uint8_t request[MODBUS_RTU_MAX_ADU_LENGTH];
+  std::vector<std::uint8_t> frame;
+  // A frame stops growing for this long (wall time, far above a pty's delivery of one write):
+  // whatever came is all there is of it.
+  constexpr int kIdleMs = 20;
   while (!stopping.load()) {
-    const int length = modbus_receive(l.ctx, request);
-    // -1 with ETIMEDOUT: the indication timeout (check stop); EMBBADCRC: libmodbus dropped a
-    // corrupt frame; 0: a frame for another slave id. All keep the line open.
-    if (length > 0) handle_request(l, clock, faults, options, l.master_fd, request, length);
+    pollfd fd{l.master_fd, POLLIN, 0};
+    const int ready = ::poll(&fd, 1, frame.empty() ? poll_interval_us / 1000 : kIdleMs);
+    if (ready < 0) continue;  // EINTR
+    if (ready == 0) {
+      if (!frame.empty()) {  // cut short, or a function of no known length: dropped
+        ++l.bad_frames;
+        frame.clear();
+      }
+      continue;
+    }
+    std::uint8_t buffer[512];
+    const ssize_t n = ::read(l.master_fd, buffer, sizeof buffer);
+    if (n <= 0) continue;
+    frame.insert(frame.end(), buffer, buffer + n);
+    for (;;) {
+      const int expected = rtu_request_length(frame);
+      if (expected == 0 || (expected > 0 && static_cast<int>(frame.size()) < expected)) break;
+      const std::size_t length = expected > 0 ? static_cast<std::size_t>(expected) : frame.size();
+      if (expected < 0) break;  // the idle timeout ends it
+      const std::uint16_t crc = crc16(frame.data(), length - 2);
+      const bool crc_ok = frame[length - 2] == (crc & 0xff) && frame[length - 1] == (crc >> 8);
+      if (!crc_ok) {  // out of step or corrupt: drop what came, as a slave resyncs on silence
+        ++l.bad_frames;
+        frame.clear();
+        break;
+      }
+      if (!master_matches(l)) {
+        ++l.unheard;  // at another baud the bytes would have been garbage
+      } else {
+        handle_request(l, clock, faults, options, l.master_fd, frame.data(), static_cast<int>(length));
+      }
+      frame.erase(frame.begin(), frame.begin() + static_cast<std::ptrdiff_t>(length));
+    }
   }
 }
 
@@ -287,13 +379,26 @@ int ModbusServer::add_tcp(const std::vector<SimAxis*>& axes, const std::string& 
 }
 
 std::string ModbusServer::add_rtu(SimAxis& axis, int baud) {
+  RtuLineSettings line;
+  line.baud = baud;
+  return add_rtu_line({&axis}, line);
+}
+
+std::string ModbusServer::add_rtu_line(const std::vector<SimAxis*>& axes, const RtuLineSettings& line) {
   if (stopping_.load()) throw std::runtime_error("Modbus server is stopped");
-  if (baud <= 0) baud = options_.rtu_baud;
-  if (baud <= 0) throw std::runtime_error("RTU baud must be > 0");
+  if (axes.empty()) throw std::runtime_error("a Modbus RTU line needs at least one axis");
+  for (std::size_t i = 0; i < axes.size(); ++i)
+    for (std::size_t j = i + 1; j < axes.size(); ++j)
+      if (axes[i]->unit() == axes[j]->unit())
+        throw std::runtime_error("axes " + axes[i]->name() + " and " + axes[j]->name() + " share unit id " +
+                                 std::to_string(axes[i]->unit()) + " on one RTU line: give each axis its own unit");
   auto listener = std::make_unique<Listener>();
   listener->tcp = false;
-  listener->baud = baud;
-  listener->axes = {&axis};
+  listener->line = line;
+  if (listener->line.baud <= 0) listener->line.baud = options_.rtu_baud;
+  if (listener->line.baud <= 0) throw std::runtime_error("RTU baud must be > 0");
+  listener->baud = listener->line.baud;
+  listener->axes = axes;
   listener->master_fd = ::posix_openpt(O_RDWR | O_NOCTTY | O_CLOEXEC);
   if (listener->master_fd < 0) throw std::runtime_error(errno_text("posix_openpt"));
   char name[128];
@@ -301,28 +406,31 @@ std::string ModbusServer::add_rtu(SimAxis& axis, int baud) {
       ::ptsname_r(listener->master_fd, name, sizeof name) != 0)
     throw std::runtime_error(errno_text("pty setup"));
   // Hold the client end open: with no slave open, reads on the master fail with EIO; and raw
-  // mode, so no echo or line editing touches the frames.
+  // mode at the line's settings, so no echo or line editing touches the frames and a master that
+  // opens the port without setting it is heard.
   listener->slave_fd = ::open(name, O_RDWR | O_NOCTTY | O_CLOEXEC);
   if (listener->slave_fd < 0) throw std::runtime_error(errno_text(std::string("open ") + name));
   termios tio{};
   if (::tcgetattr(listener->slave_fd, &tio) == 0) {
     ::cfmakeraw(&tio);
+    static const std::pair<int, speed_t> speeds[] = {
+        {1200, B1200},   {2400, B2400},     {4800, B4800},     {9600, B9600},     {19200, B19200},
+        {38400, B38400}, {57600, B57600},   {115200, B115200}, {230400, B230400}, {460800, B460800},
+        {500000, B500000}, {921600, B921600}, {1000000, B1000000}};
+    for (const auto& [baud, code] : speeds)
+      if (baud == listener->line.baud) ::cfsetspeed(&tio, code);
+    if (listener->line.stop_bits == 2) tio.c_cflag |= CSTOPB;
+    else tio.c_cflag &= ~static_cast<tcflag_t>(CSTOPB);
     ::tcsetattr(listener->slave_fd, TCSANOW, &tio);
   }
   if (::tcgetattr(listener->master_fd, &tio) == 0) {
     ::cfmakeraw(&tio);
     ::tcsetattr(listener->master_fd, TCSANOW, &tio);
   }
-  listener->ctx = modbus_new_rtu(name, baud, 'N', 8, 1);
-  if (!listener->ctx) throw std::runtime_error(errno_text("modbus_new_rtu"));
-  // libmodbus frames on the master end of the pty; the device path is only what clients open.
-  modbus_set_socket(listener->ctx, listener->master_fd);
-  modbus_set_slave(listener->ctx, axis.unit());
-  modbus_set_indication_timeout(listener->ctx, 0, poll_interval_us);
   listener->endpoint.kind = "modbus-rtu";
   listener->endpoint.address = name;
-  listener->endpoint.baud = baud;
-  listener->endpoint.units = {axis.unit()};
+  listener->endpoint.baud = listener->line.baud;
+  for (SimAxis* axis : axes) listener->endpoint.units.push_back(axis->unit());
   Listener& l = *listener;
   l.thread = std::thread([this, &l] { serve_rtu(l, clock_, faults_, options_, stopping_); });
   std::lock_guard lock(mutex_);
@@ -358,6 +466,8 @@ ModbusServerStats ModbusServer::stats() const {
     out.exceptions += l->exceptions;
     out.faults += l->faults;
     out.connections += l->connections;
+    out.bad_frames += l->bad_frames;
+    out.unheard += l->unheard;
   }
   return out;
 }

@@ -30,7 +30,7 @@ SimAxisConfig axis_config(const protocol::AxisConfig& axis, const SimulatorConfi
   config.following_error = sim.following_error / kDegree;
   config.in_position_window = axis.in_position_window / kDegree;
   config.initial_position = axis.home_position / kDegree;  // powered up parked at home
-  config.high_word_first = axis.word_order == protocol::WordOrder::high_first;
+  config.profile = axis.controller;  // the family, map and word order the rig file gives the axis
   config.seed = seed;
   return config;
 }
@@ -78,10 +78,35 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
   log_ = options_.command_log_path.empty() ? std::make_unique<CommandLog>()
                                            : std::make_unique<CommandLog>(options_.command_log_path);
 
-  // Axes, then their servers: one TCP server per distinct endpoint, one pty per RTU axis.
+  // A scripted alarm must be one the axes it may hit can raise (their profile's alarm_bits).
+  for (const Fault& fault : faults_.faults()) {
+    if (fault.kind != FaultKind::axis_alarm) continue;
+    bool any = false;
+    for (const protocol::AxisConfig& axis : rig_.axes) {
+      if (fault.unit && *fault.unit != axis.unit) continue;
+      if (axis.controller.alarm_bits.count(fault.alarm)) {
+        any = true;
+      } else if (fault.unit) {
+        std::string known;
+        for (const auto& [key, bit] : axis.controller.alarm_bits) known += (known.empty() ? "" : ", ") + key;
+        throw std::invalid_argument("fault script: axis.alarm \"" + fault.alarm + "\" for unit " +
+                                    std::to_string(*fault.unit) + ": axis '" + axis.name + "' (profile " +
+                                    axis.controller.name + ") has no such alarm" +
+                                    (known.empty() ? " (its family has no alarm word: use axis.stall or axis.limit)"
+                                                   : "; its alarms: " + known));
+      }
+    }
+    if (!any)
+      throw std::invalid_argument("fault script: axis.alarm \"" + fault.alarm +
+                                  "\": no axis of the rig has that alarm (give a unit whose profile names it)");
+  }
+
+  // Axes, then their servers: one TCP server per distinct endpoint, one pty per RTU line (its
+  // axes are the line's slaves: the rig file made them agree on its settings).
   std::map<std::string, std::vector<SimAxis*>> tcp_groups;
   std::vector<std::string> tcp_order;
-  std::map<std::string, std::string> rtu_lines;  // device -> axis name
+  std::map<std::string, std::vector<std::size_t>> rtu_lines;  // device -> axes (rig order)
+  std::vector<std::string> rtu_order;
   for (std::size_t i = 0; i < rig_.axes.size(); ++i) {
     const protocol::AxisConfig& axis = rig_.axes[i];
     axes_.push_back(std::make_unique<SimAxis>(axis_config(axis, sim, options_.seed * 1000 + i + 1),
@@ -89,10 +114,10 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
     if (axis.driver == protocol::AxisDriver::modbus_tcp) {
       if (!tcp_groups.count(axis.endpoint)) tcp_order.push_back(axis.endpoint);
       tcp_groups[axis.endpoint].push_back(axes_.back().get());
-    } else if (const auto [it, fresh] = rtu_lines.emplace(axis.endpoint, axis.name); !fresh) {
-      throw std::invalid_argument("axes '" + it->second + "' and '" + axis.name + "' share the RTU line " +
-                                  axis.endpoint +
-                                  ": gonio-sim serves one slave per line (give each RTU axis its own device)");
+    } else {
+      const std::string line = protocol::normalised_endpoint(axis.driver, axis.endpoint);
+      if (!rtu_lines.count(line)) rtu_order.push_back(line);
+      rtu_lines[line].push_back(i);
     }
   }
   ModbusServerOptions modbus_options;
@@ -113,12 +138,22 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
     for (auto& axis : served_.axes)
       if (axis.driver == protocol::AxisDriver::modbus_tcp && axis.endpoint == endpoint) axis.endpoint = actual;
   }
-  for (std::size_t i = 0; i < rig_.axes.size(); ++i) {
-    if (rig_.axes[i].driver != protocol::AxisDriver::modbus_rtu) continue;
-    const std::string path = modbus_->add_rtu(*axes_[i], rig_.axes[i].baud);
-    modbus_rtu_.push_back({{"path", path}, {"unit", rig_.axes[i].unit}, {"axis", rig_.axes[i].name},
-                           {"baud", rig_.axes[i].baud}});
-    served_.axes[i].endpoint = path;
+  for (const std::string& line : rtu_order) {
+    const std::vector<std::size_t>& members = rtu_lines[line];
+    const protocol::AxisConfig& first = rig_.axes[members.front()];
+    RtuLineSettings settings;
+    settings.baud = first.baud;
+    settings.parity = first.parity;
+    settings.data_bits = first.data_bits;
+    settings.stop_bits = first.stop_bits;
+    std::vector<SimAxis*> on_line;
+    for (std::size_t i : members) on_line.push_back(axes_[i].get());
+    const std::string path = modbus_->add_rtu_line(on_line, settings);
+    for (std::size_t i : members) {
+      modbus_rtu_.push_back({{"path", path}, {"unit", rig_.axes[i].unit}, {"axis", rig_.axes[i].name},
+                             {"baud", rig_.axes[i].baud}});
+      served_.axes[i].endpoint = path;
+    }
   }
 
   // Ground truth and the instruments that read it.

@@ -4,6 +4,7 @@
 #include <limits>
 #include <mutex>
 #include <numbers>
+#include <stdexcept>
 
 #include "gonio/drivers/modbus_axis.hpp"
 
@@ -35,6 +36,13 @@ std::optional<std::int64_t> whole(double value, double lo, double hi) {
 constexpr double kInt32Min = static_cast<double>(std::numeric_limits<std::int32_t>::min());
 constexpr double kInt32Max = static_cast<double>(std::numeric_limits<std::int32_t>::max());
 
+std::string link_name(const std::shared_ptr<ModbusLink>& link) { return link ? link->name() : "no link"; }
+
+std::unique_ptr<ControllerFamily> checked_family(const profile::ControllerProfile& p, const AxisScale& scale) {
+  if (auto why = scale.validate()) throw std::invalid_argument("ModbusAxis: " + *why);
+  return make_family(p, scale);
+}
+
 }  // namespace
 
 std::string ControllerIdentity::firmware_text() const {
@@ -44,30 +52,36 @@ std::string ControllerIdentity::firmware_text() const {
   return buffer;
 }
 
-ModbusAxis::ModbusAxis(std::shared_ptr<ModbusLink> link, int unit, RegisterProfile profile)
-    : link_(std::move(link)), unit_(unit), profile_(std::move(profile)) {}
+ModbusAxis::ModbusAxis(std::shared_ptr<ModbusLink> link, int unit, const profile::ControllerProfile& profile,
+                       AxisScale scale)
+    : link_(std::move(link)),
+      unit_(unit),
+      scale_(scale),
+      where_("unit " + std::to_string(unit) + " (" + link_name(link_) + ")"),
+      family_(checked_family(profile, scale_)),
+      steps_per_radian_(scale_.steps_per_radian()),
+      angle_at_zero_(family_->angle_at_zero()) {}
 
-std::string ModbusAxis::where() const {
-  return "unit " + std::to_string(unit_) + " (" + (link_ ? link_->name() : "no link") + ")";
+std::string ModbusAxis::where() const { return where_; }
+
+std::int32_t ModbusAxis::counts_of(double angle) const {
+  return static_cast<std::int32_t>(
+      std::clamp<long long>(std::llround((angle - angle_at_zero_) * steps_per_radian_),
+                            std::numeric_limits<std::int32_t>::min(), std::numeric_limits<std::int32_t>::max()));
 }
 
-std::optional<std::string> ModbusAxis::validate(const AxisSettings& s, const RegisterProfile& profile) {
-  if (auto why = profile.validate()) return why;
-  const double spr = profile.steps_per_radian();
-  if (!(s.speed > 0.0) || !whole(s.speed * spr, 1, 4294967295.0)) {
-    return "speed must be positive and at most 2^32-1 steps/s, got " + std::to_string(s.speed) +
-           " rad/s";
-  }
-  if (!(s.acceleration > 0.0) || !whole(s.acceleration * spr, 1, 4294967295.0)) {
-    return "acceleration must be positive and at most 2^32-1 steps/s^2, got " +
-           std::to_string(s.acceleration) + " rad/s^2";
-  }
+std::optional<std::string> ModbusAxis::validate(const AxisSettings& s) const {
+  const double spr = steps_per_radian_;
+  if (!(s.speed > 0.0) || !std::isfinite(s.speed))
+    return "speed must be positive, got " + std::to_string(s.speed) + " rad/s";
+  if (!(s.acceleration > 0.0) || !std::isfinite(s.acceleration))
+    return "acceleration must be positive, got " + std::to_string(s.acceleration) + " rad/s^2";
   if (!std::isfinite(s.soft_min) || !std::isfinite(s.soft_max) || !(s.soft_min < s.soft_max)) {
     return "soft limits must be finite with min < max, got [" + degrees(s.soft_min) + ", " +
            degrees(s.soft_max) + "]";
   }
-  if (!whole(s.soft_min * spr, kInt32Min, kInt32Max) ||
-      !whole(s.soft_max * spr, kInt32Min, kInt32Max)) {
+  if (!whole((s.soft_min - angle_at_zero_) * spr, kInt32Min, kInt32Max) ||
+      !whole((s.soft_max - angle_at_zero_) * spr, kInt32Min, kInt32Max)) {
     return "soft limits exceed the controller's 32-bit step range";
   }
   if (!(s.backlash >= 0.0) || !whole(s.backlash * spr, 0, 1e9) ||
@@ -79,10 +93,9 @@ std::optional<std::string> ModbusAxis::validate(const AxisSettings& s, const Reg
     return "backlash_side must be +1 (approach from below) or -1 (from above), got " +
            std::to_string(s.backlash_side);
   }
-  if (!(s.in_position_window >= 0.0) || !whole(s.in_position_window * spr, 0, 65535)) {
-    return "in_position_window must be 0..65535 steps, got " + degrees(s.in_position_window);
-  }
-  return std::nullopt;
+  if (!(s.in_position_window >= 0.0) || !std::isfinite(s.in_position_window))
+    return "in_position_window must be >= 0, got " + degrees(s.in_position_window);
+  return family_->check({s.speed * spr, s.acceleration * spr, s.in_position_window * spr});
 }
 
 MovePlan ModbusAxis::plan_move(std::int32_t from, std::int32_t target, std::int32_t backlash,
@@ -99,70 +112,37 @@ MovePlan ModbusAxis::plan_move(std::int32_t from, std::int32_t target, std::int3
   return plan;
 }
 
-Status ModbusAxis::command(ControlCode code, const char* what) {
-  auto st = link_->write_register(unit_, profile_.control, static_cast<std::uint16_t>(code));
-  if (!st) {
-    DeviceError e = st.error();
-    e.message = std::string(what) + " on " + where() + ": " + e.message;
-    return e;
-  }
-  return ok_status();
-}
-
 Status ModbusAxis::configure(const AxisSettings& settings) {
   std::lock_guard lock(mutex_);
   if (!link_) return make_error(ErrorKind::invalid_argument, "ModbusAxis has no link");
   if (estopped_.load()) return estop_refusal("configure");
-  if (auto why = validate(settings, profile_)) {
+  if (auto why = validate(settings)) {
     return make_error(ErrorKind::invalid_argument,
                       "axis settings for " + where() + ": " + *why + "; fix the rig file");
   }
-  const double spr = profile_.steps_per_radian();
-  const auto speed = static_cast<std::uint32_t>(*whole(settings.speed * spr, 1, 4294967295.0));
-  const auto accel =
-      static_cast<std::uint32_t>(*whole(settings.acceleration * spr, 1, 4294967295.0));
-  const auto window = static_cast<std::uint16_t>(*whole(settings.in_position_window * spr, 0, 65535));
-
-  const auto speed_words = encode_u32(speed, profile_.word_order);
-  if (auto st = link_->write_registers(unit_, profile_.speed, speed_words); !st) return st;
-  const auto accel_words = encode_u32(accel, profile_.word_order);
-  if (auto st = link_->write_registers(unit_, profile_.acceleration, accel_words); !st) return st;
-  if (auto st = link_->write_register(unit_, profile_.window, window); !st) return st;
-
-  auto id = read_identity();
+  const double spr = steps_per_radian_;
+  auto id = family_->configure(wire(), {settings.speed * spr, settings.acceleration * spr,
+                                        settings.in_position_window * spr});
   if (!id) return id.error();
-  if (!profile_.expected_model.empty() && id->model != profile_.expected_model) {
-    return make_error(ErrorKind::protocol,
-                      where() + " identifies as '" + id->model + "', profile '" + profile_.name +
-                          "' expects '" + profile_.expected_model +
-                          "': check the unit id, the endpoint and the axis's profile");
-  }
   identity_ = *id;
   settings_ = settings;
   // Limits rounded inward so that no commanded step lies outside them.
-  soft_min_steps_ = static_cast<std::int32_t>(std::ceil(settings.soft_min * spr));
-  soft_max_steps_ = static_cast<std::int32_t>(std::floor(settings.soft_max * spr));
+  soft_min_steps_ = static_cast<std::int32_t>(std::ceil((settings.soft_min - angle_at_zero_) * spr));
+  soft_max_steps_ = static_cast<std::int32_t>(std::floor((settings.soft_max - angle_at_zero_) * spr));
   backlash_steps_ = static_cast<std::int32_t>(std::lround(settings.backlash * spr));
   leg_ = Leg::idle;
   configured_ = true;
   return ok_status();
 }
 
-Result<ControllerIdentity> ModbusAxis::read_identity() {
-  auto ident = link_->read_registers(unit_, profile_.ident, profile_.ident_registers);
-  if (!ident) return ident.error();
-  auto firmware = link_->read_registers(unit_, profile_.firmware, 1);
-  if (!firmware) return firmware.error();
-  ControllerIdentity id;
-  id.model = decode_ascii(*ident);
-  id.firmware = (*firmware)[0];
-  return id;
+Result<DecodedStatus> ModbusAxis::read_status() {
+  auto decoded = family_->read_status(wire());
+  if (decoded) last_ = *decoded;
+  return decoded;
 }
 
 Status ModbusAxis::start_leg(std::int32_t steps) {
-  const auto words = encode_i32(steps, profile_.word_order);
-  if (auto st = link_->write_registers(unit_, profile_.target, words); !st) return st;
-  if (auto st = command(ControlCode::move, "move"); !st) return st;
+  if (auto st = family_->start_move(wire(), steps); !st) return st;
   ++legs_started_;
   return ok_status();
 }
@@ -180,21 +160,11 @@ Status ModbusAxis::move_to(double target) {
                           " refused: outside the soft limits [" + degrees(settings_.soft_min) +
                           ", " + degrees(settings_.soft_max) + "]; choose a target inside them");
   }
-  const double spr = profile_.steps_per_radian();
-  const auto steps = static_cast<std::int32_t>(std::clamp<long long>(
-      std::llround(target * spr), soft_min_steps_, soft_max_steps_));
+  const auto steps = std::clamp(counts_of(target), soft_min_steps_, soft_max_steps_);
 
-  auto block = link_->read_registers(unit_, profile_.poll_block_start(),
-                                     profile_.poll_block_count());
-  if (!block) return block.error();
-  auto decoded = decode_poll_block(*block, profile_);
+  auto decoded = read_status();
   if (!decoded) return decoded.error();
-  last_ = *decoded;
-  if (decoded->fault_latched) {
-    return make_error(ErrorKind::device_fault,
-                      "move_to on " + where() +
-                          ": the controller has a latched fault; clear it (clear_faults) first");
-  }
+  if (auto refusal = family_->refuse_move(*decoded, where())) return *refusal;
   // A controller that lost its homing (power cycle, reboot) has no trusted position: no motion
   // until it is homed again.
   if (settings_.require_homed && !decoded->state.homed) {
@@ -221,24 +191,19 @@ Status ModbusAxis::move_to(double target) {
 Result<AxisState> ModbusAxis::poll() {
   std::lock_guard lock(mutex_);
   if (estopped_.load()) leg_ = Leg::idle;  // the stop voided the rest of the sequence
-  auto block = link_->read_registers(unit_, profile_.poll_block_start(),
-                                     profile_.poll_block_count());
-  if (!block) {
-    last_.state.faults.communication = true;
-    return block.error();
-  }
-  auto decoded = decode_poll_block(*block, profile_);
+  auto decoded = read_status();
   if (!decoded) {
     last_.state.faults.communication = true;
     return decoded.error();
   }
   DecodedStatus d = *decoded;
+  const bool alarm = !d.alarm.empty();
   if (leg_ != Leg::idle) {
-    const bool faulted = d.state.faults.any() || d.fault_latched || d.rebooted;
-    // The controller sets `moving` before it acknowledges CONTROL = 1, so a stopped axis after a
-    // leg was commanded has finished that leg. The take-up leg only has to be passed: with the
-    // play on the other side the encoder may read up to one backlash off its target there, so
-    // its in-position bit is not required; the final leg must be in position.
+    const bool faulted = d.state.faults.any() || d.fault_latched || d.rebooted || alarm;
+    // The controller sets `moving` before it acknowledges the move's command, so a stopped axis
+    // after a leg was commanded has finished that leg. The take-up leg only has to be passed:
+    // with the play on the other side the encoder may read up to one backlash off its target
+    // there, so its in-position bit is not required; the final leg must be in position.
     const bool arrived =
         !d.state.moving && (leg_ == Leg::take_up || d.state.in_position);
     if (faulted) {
@@ -266,6 +231,20 @@ Result<AxisState> ModbusAxis::poll() {
   }
   d.state.legs_started = legs_started_;
   last_ = d;
+  if (alarm) {
+    DeviceError e = make_error(
+        ErrorKind::device_fault,
+        "alarm on " + where() + ": " + d.alarm + " (alarm word 0x" + [&] {
+          char hex[16];
+          std::snprintf(hex, sizeof hex, "%04X", static_cast<unsigned>(d.alarm_word));
+          return std::string(hex);
+        }() + ", profile '" + profile().name + "'); " +
+            (d.alarm_fatal ? "the drive needs attention: remove the cause, then resume (goniod resets the alarm and "
+                             "homes the axis again)"
+                           : "goniod resets the alarm, homes the axis again and retries"));
+    e.retryable = !d.alarm_fatal;
+    return e;
+  }
   return d.state;
 }
 
@@ -273,7 +252,7 @@ Status ModbusAxis::home() {
   std::lock_guard lock(mutex_);
   if (estopped_.load()) return estop_refusal("home");
   leg_ = Leg::idle;
-  auto st = command(ControlCode::home, "home");
+  auto st = family_->home(wire());
   if (!st && estopped_.load()) return estop_refusal("home");
   return st;
 }
@@ -295,7 +274,7 @@ void ModbusAxis::release_emergency_stop() {
 Status ModbusAxis::stop() {
   std::lock_guard lock(mutex_);
   leg_ = Leg::idle;
-  auto st = command(ControlCode::stop, "stop");
+  auto st = family_->stop(wire());
   if (!st && estopped_.load()) return estop_refusal("stop");
   return st;
 }
@@ -311,8 +290,8 @@ Status ModbusAxis::emergency_stop() {
   // sees estopped_ and voids its sequence.
   estopped_.store(true);
   link_->hold_writes(unit_);
-  auto st = link_->write_register_urgent(unit_, profile_.control,
-                                         static_cast<std::uint16_t>(ControlCode::emergency_stop));
+  const UrgentWrite stop = family_->emergency_stop_write();
+  auto st = link_->write_register_urgent(unit_, stop.address, stop.value);
   if (!st) {
     DeviceError e = st.error();
     e.message = "emergency stop on " + where() + " NOT confirmed by the controller: " +
@@ -324,7 +303,8 @@ Status ModbusAxis::emergency_stop() {
 }
 
 Status ModbusAxis::clear_faults() {
-  auto st = command(ControlCode::clear_faults, "clear faults");
+  std::lock_guard lock(mutex_);
+  auto st = family_->clear_alarm(wire());
   if (!st && estopped_.load()) return estop_refusal("clear_faults");
   return st;
 }

@@ -318,6 +318,15 @@ Result<std::shared_ptr<ModbusLink>> ModbusLink::rtu(const RtuEndpoint& endpoint,
   if (endpoint.baud <= 0) {
     return invalid("Modbus RTU baud rate must be positive, got " + std::to_string(endpoint.baud));
   }
+  if (endpoint.data_bits < 5 || endpoint.data_bits > 8) {
+    return invalid("Modbus RTU data bits must be 5..8, got " + std::to_string(endpoint.data_bits));
+  }
+  if (endpoint.stop_bits != 1 && endpoint.stop_bits != 2) {
+    return invalid("Modbus RTU stop bits must be 1 or 2, got " + std::to_string(endpoint.stop_bits));
+  }
+  if (endpoint.frame_gap && (endpoint.frame_gap->count() <= 0 || *endpoint.frame_gap > std::chrono::seconds(1))) {
+    return invalid("Modbus RTU frame gap must be 1 us .. 1 s, got " + std::to_string(endpoint.frame_gap->count()) + " us");
+  }
   modbus_t* ctx = modbus_new_rtu(endpoint.device.c_str(), endpoint.baud, endpoint.parity,
                                  endpoint.data_bits, endpoint.stop_bits);
   if (!ctx) {
@@ -329,7 +338,9 @@ Result<std::shared_ptr<ModbusLink>> ModbusLink::rtu(const RtuEndpoint& endpoint,
   impl->is_tcp = false;
   const int bits = 1 + endpoint.data_bits + (endpoint.parity == 'N' ? 0 : 1) + endpoint.stop_bits;
   impl->char_seconds = bits / static_cast<double>(endpoint.baud);
-  impl->gap_seconds = endpoint.baud > 19200 ? 1.75e-3 : 3.5 * impl->char_seconds;
+  impl->gap_seconds = endpoint.frame_gap ? static_cast<double>(endpoint.frame_gap->count()) * 1e-6
+                     : endpoint.baud > 19200 ? 1.75e-3
+                                             : 3.5 * impl->char_seconds;
   impl->wake_fd = make_wake_fd();
   if (impl->wake_fd < 0) {
     return translate_modbus_error(errno, "Modbus RTU " + endpoint.device + ": eventfd");
@@ -682,9 +693,17 @@ Status ModbusLink::attempt_locked(Request& rq, AttemptEnd& end) {
         return ok_status();
       case ReplyVerdict::exception: {
         const int code = check.exception_code;
-        const int errnum =
-            code >= 1 && code < MODBUS_EXCEPTION_MAX ? MODBUS_ENOBASE + code : EMBBADEXC;
-        DeviceError e = translate_modbus_error(errnum, rq.what);
+        DeviceError e;
+        if (code >= 1 && code < MODBUS_EXCEPTION_MAX) {
+          e = translate_modbus_error(MODBUS_ENOBASE + code, rq.what);
+        } else {
+          // A device-specific code libmodbus has no name for (Applied Motion's 11h not readable,
+          // 12h not writable, 13h out of range): a refusal all the same, not a garbled frame.
+          e.kind = ErrorKind::exception;
+          e.native_code = code;
+          e.native_text = "device-specific Modbus exception";
+          e.message = rq.what + ": the device refused the request with Modbus exception " + std::to_string(code);
+        }
         record_attempt(&e.kind, micros());
         return e;
       }

@@ -54,6 +54,9 @@ struct RtuEndpoint {
   char parity = 'N';   // N, E or O
   int data_bits = 8;
   int stop_bits = 1;
+  // The silence that ends a frame and must pass before the next one; empty: 3.5 characters, and
+  // 1.75 ms above 19200 baud (Modbus over serial line v1.02, 2.5.1.1). Some devices want more.
+  std::optional<std::chrono::microseconds> frame_gap;
 };
 
 struct LinkOptions {

@@ -14,6 +14,8 @@
 
 #include <nlohmann/json_fwd.hpp>
 
+#include "gonio/profile/controller_profile.hpp"
+#include "gonio/protocol/profile_file.hpp"
 #include "gonio/protocol/toml_reader.hpp"
 
 namespace gonio::protocol {
@@ -28,7 +30,8 @@ enum class Kinematics { in_plane, out_of_plane };
 enum class AxisRole { sample_rotation, detector_arm, detector_elevation, sample_azimuth };
 enum class AxisDriver { modbus_tcp, modbus_rtu };
 enum class BacklashSide { below, above };  // approach every target from this side
-enum class WordOrder { high_first, low_first };
+using WordOrder = profile::WordOrder;  // of 32-bit values: the profile's, or the axis's word_order
+using profile::to_string;
 enum class ForbiddenKind { detector_near_source, sample_grazing, arm_collision };
 enum class DetectorTransport { serial, tcp, usbtmc };
 enum class LitFrom { air, glass };
@@ -47,10 +50,23 @@ struct AxisConfig {
   AxisRole role = AxisRole::sample_rotation;
   AxisDriver driver = AxisDriver::modbus_tcp;
   std::string endpoint;  // modbus-tcp: "host:port" (port 0: gonio-sim picks one); rtu: device path
+  // The link's line settings. RTU only: baud, parity, data_bits, stop_bits, frame_gap; every
+  // axis on one link (one RTU line, one TCP endpoint) gives the same values.
   int baud = 0;          // modbus-rtu only (0 for tcp)
-  int unit = 1;          // Modbus unit id, 1..247
-  std::string profile = "gonio-default";  // register map, docs/register-map.md
-  WordOrder word_order = WordOrder::high_first;
+  char parity = 'N';     // 'N', 'E' or 'O'
+  int data_bits = 8;
+  int stop_bits = 1;
+  std::optional<double> frame_gap;  // seconds of silence between frames; empty: 3.5 characters
+                                    // (1.75 ms above 19200 baud)
+  double response_timeout = 0.2;    // seconds a request waits for its reply
+  int unit = 1;          // Modbus unit id, 1..247 (0, broadcast, is refused: nothing replies)
+  std::string profile = "gonio-default";  // the controller profile's name (docs/devices/)
+  std::string profile_file;               // its file (absolute path) when not built in
+  ProfileOverrides overrides;             // [axis.overrides]: what this axis changes in it
+  // The profile the axis speaks: built in or from profile_file, with word_order and the
+  // overrides applied, checked against its family. goniod's driver and gonio-sim's twin take it.
+  profile::ControllerProfile controller;
+  WordOrder word_order = WordOrder::high_first;  // = controller.word_order
   double steps_per_radian = 0.0;
   double speed = 0.0;         // rad/s
   double acceleration = 0.0;  // rad/s^2
@@ -180,7 +196,6 @@ const char* to_string(Kinematics value);
 const char* to_string(AxisRole value);
 const char* to_string(AxisDriver value);
 const char* to_string(BacklashSide value);
-const char* to_string(WordOrder value);
 const char* to_string(ForbiddenKind value);
 const char* to_string(DetectorTransport value);
 const char* to_string(LitFrom value);

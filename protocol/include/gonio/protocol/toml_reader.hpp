@@ -120,6 +120,10 @@ class TomlTable {
   SourcePlace place(std::string_view key, std::size_t index) const;  // an array element's
   bool has(std::string_view key) const;
   std::vector<std::string> keys() const;  // in file order
+  // What the key holds (absent when it is not there), for tables whose values may take several
+  // forms (a profile's register: an address, or { address, words }).
+  enum class Kind { absent, string, integer, floating, boolean, array, table, other };
+  Kind kind(std::string_view key) const;
 
   // Refuses the first key (file order) not in `known`: "unknown key 'sped' in [axis 1] (did you
   // mean 'speed'? known keys: ...)"; at the top level "unknown table or key ...".
@@ -198,6 +202,9 @@ class TomlTable {
                   const Required& required) const;
   // Named "KEY N" (1-based); empty when the key is absent.
   std::vector<TomlTable> tables(std::string_view key, const std::vector<std::string>& known) const;
+  // A sub-table whose keys are names the caller defines (a profile's [registers]): not checked
+  // here. A key that holds something else is refused.
+  std::optional<TomlTable> open_table(std::string_view key) const;
 
   struct State;  // defined in toml_reader.cpp; holds the toml++ table
   explicit TomlTable(std::shared_ptr<const State> state);

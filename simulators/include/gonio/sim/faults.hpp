@@ -9,9 +9,10 @@
 //   code = 6                 # Modbus exception code (modbus.exception), default 4
 //   duration = 2.0           # rig seconds (detector.disconnect), default 1
 //   rate = 0.05              # source.drift: fractional power change per rig hour
+//   alarm = "over_current"   # axis.alarm: an alarm bit of the axis's profile ([alarm_bits] key)
 //
 // Sites count their own events: a Modbus request to a unit (modbus.*), a move command to an axis
-// (axis.*: reboot, stall, limit fire halfway through the (after+1)-th CONTROL = 1 move; homing
+// (axis.*: reboot, stall, limit, alarm fire halfway through the (after+1)-th move command; homing
 // does not count), a detector query (detector.*). A fault with a unit counts that unit's events;
 // one without counts every event of its site. probability excludes after/count. When several
 // faults match one event the first in file order fires. Keys a kind does not use are refused.
@@ -45,6 +46,7 @@ enum class FaultKind {
   axis_reboot,         // controller reboots mid-move: position and homing lost
   axis_stall,          // the motor stalls mid-move: stall fault bit, axis stops
   axis_limit,          // a hard limit switch trips mid-move
+  axis_alarm,          // the controller raises its alarm `alarm` mid-move and stops (Applied Motion)
   detector_disconnect, // the detector goes away for `duration` rig seconds
   detector_garble,     // one reply is garbled
   detector_truncate,   // one reply is cut short (no terminator)
@@ -63,6 +65,7 @@ struct Fault {
   int code = 4;
   double duration = 1.0;
   double rate = 0.0;
+  std::string alarm;  // axis.alarm: the profile's alarm_bits key, e.g. "over_current"
 };
 
 FaultSite site_of(FaultKind kind);

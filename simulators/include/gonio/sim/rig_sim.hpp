@@ -1,5 +1,6 @@
-// The whole simulated rig composed from a rig file: one SimAxis per [[axis]] behind Modbus servers
-// (one TCP server per distinct host:port with a unit id per axis; one pty per RTU axis), the
+// The whole simulated rig composed from a rig file: one SimAxis per [[axis]], the twin of the
+// family its profile names, behind Modbus servers (one TCP server per distinct host:port with a
+// unit id per axis; one pty per RTU line, its axes the slaves on it), the
 // detector (TCP and pty) whose photocurrent is the ground truth of optics.hpp, and the beam monitor
 // when the rig file has [monitor]. Built in dependency order (clock, faults, log, axes, servers,
 // optics, detectors) and torn down in reverse (design.md example 8). gonio-sim is a thin main()
@@ -45,7 +46,8 @@ struct RigSimOptions {
 class RigSim {
  public:
   // Builds and starts serving at once. Throws std::runtime_error (std::invalid_argument for a
-  // rig the simulator cannot serve, e.g. two RTU axes on one line) naming what failed.
+  // rig or fault script the simulator cannot serve, e.g. an axis.alarm no axis's profile has)
+  // naming what failed.
   RigSim(protocol::Rig rig, RigSimOptions options);
   ~RigSim();  // stop()
   RigSim(const RigSim&) = delete;

@@ -21,6 +21,7 @@
 #include <vector>
 
 #include "gonio/drivers/modbus_axis.hpp"
+#include "gonio/protocol/profile_file.hpp"
 
 namespace modbus_bench {
 
@@ -93,7 +94,7 @@ struct Clients {
     if (modbus_connect(raw) != 0) throw std::runtime_error("raw connect failed");
     modbus_set_slave(raw, 1);
     link = *gonio::drivers::modbus::ModbusLink::tcp({"127.0.0.1", port}, {});
-    axis = std::make_unique<gonio::drivers::modbus::ModbusAxis>(link, 1);
+    axis = std::make_unique<gonio::drivers::modbus::ModbusAxis>(link, 1, *gonio::protocol::builtin_profile("gonio-default"));
     gonio::drivers::AxisSettings s;
     constexpr double deg = std::numbers::pi / 180.0;
     s.speed = 30 * deg;

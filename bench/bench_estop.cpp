@@ -19,6 +19,7 @@
 #include <vector>
 
 #include "gonio/drivers/modbus_axis.hpp"
+#include "gonio/protocol/profile_file.hpp"
 #include "test_server.hpp"
 
 namespace {
@@ -62,7 +63,7 @@ std::vector<double> measure(bool rtu, bool dropped, int repeats, std::string& fa
   auto link = rtu ? gm::ModbusLink::rtu({server->device(), 115200, 'N', 8, 1}, o)
                   : gm::ModbusLink::tcp({"127.0.0.1", server->port()}, o);
   if (!link) throw std::runtime_error(link.error().describe());
-  gm::ModbusAxis axis(*link, 1);
+  gm::ModbusAxis axis(*link, 1, *gonio::protocol::builtin_profile("gonio-default"));
   if (auto st = axis.configure(settings()); !st) throw std::runtime_error(st.error().describe());
 
   std::atomic<bool> done{false};

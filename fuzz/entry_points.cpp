@@ -14,7 +14,10 @@
 #include <nlohmann/json.hpp>
 
 #include "gonio/daemon/plan.hpp"
+#include "gonio/drivers/modbus_family.hpp"
 #include "gonio/drivers/modbus_profile.hpp"
+#include "gonio/profile/families.hpp"
+#include "gonio/protocol/profile_file.hpp"
 #include "gonio/drivers/scpi_detector.hpp"
 #include "gonio/protocol/messages.hpp"
 #include "gonio/protocol/rig.hpp"
@@ -187,42 +190,45 @@ Outcome modbus_status(Bytes data) {
   // Header: flags, STATUS address, POSITION address (u16 each, little end first), steps per degree.
   if (data.size() < 7) return Outcome::refused;
   namespace mb = drivers::modbus;
-  mb::RegisterProfile profile;
+  static const profile::ControllerProfile builtin = *protocol::builtin_profile("gonio-default");
+  profile::ControllerProfile p = builtin;
   const std::uint8_t flags = data[0];
-  profile.word_order = (flags & 1) ? mb::WordOrder::low_first : mb::WordOrder::high_first;
+  p.word_order = (flags & 1) ? mb::WordOrder::low_first : mb::WordOrder::high_first;
   if (flags & 2) {  // a custom map; otherwise the built-in gonio-default addresses
-    profile.status = static_cast<std::uint16_t>(data[1] | (data[2] << 8));
-    profile.position = static_cast<std::uint16_t>(data[3] | (data[4] << 8));
+    p.registers["status"].address = static_cast<std::uint16_t>(data[1] | (data[2] << 8));
+    p.registers["position"].address = static_cast<std::uint16_t>(data[3] | (data[4] << 8));
   }
   const auto steps = static_cast<std::uint16_t>(data[5] | (data[6] << 8));
-  profile.steps_per_degree = (flags & 4) ? steps / 16.0 : 1000.0;
-  if (profile.validate()) return Outcome::refused;
+  mb::AxisScale scale;
+  scale.steps_per_degree = (flags & 4) ? steps / 16.0 : 1000.0;
+  if (scale.validate()) return Outcome::refused;
+  const auto checked = profile::gonio_default_map(p);
+  const auto* map = std::get_if<profile::GonioDefaultMap>(&checked);
+  if (!map) return Outcome::refused;
 
   std::vector<std::uint16_t> block;
   for (std::size_t k = 7; k + 1 < data.size(); k += 2)
     block.push_back(static_cast<std::uint16_t>((data[k] << 8) | data[k + 1]));
   // Mostly a block of the right length (what libmodbus returns), sometimes whatever came.
-  if (!(flags & 8)) block.resize(profile.poll_block_count(), 0);
+  if (!(flags & 8)) block.resize(map->poll_block_count(), 0);
 
-  const auto decoded = mb::decode_poll_block(block, profile);
+  const auto decoded = mb::decode_poll_block(block, *map, scale.steps_per_radian());
   if (!decoded) {
-    require(block.size() != profile.poll_block_count(), "a block of the right length decodes");
+    require(block.size() != map->poll_block_count(), "a block of the right length decodes");
     return Outcome::refused;
   }
-  const std::size_t base = profile.poll_block_start();
-  const std::uint16_t status = block.at(profile.status - base);
-  const std::size_t p = profile.position - base;
-  require(decoded->position_steps ==
-              mb::decode_i32(block.at(p), block.at(p + 1), profile.word_order),
+  const std::size_t base = map->poll_block_start();
+  const std::uint16_t status = block.at(map->status - base);
+  const std::size_t at = map->position - base;
+  require(decoded->position_steps == mb::decode_i32(block.at(at), block.at(at + 1), map->word_order),
           "POSITION decodes from its two registers");
   const drivers::AxisState& s = decoded->state;
   require(std::isfinite(s.position), "position is finite");
-  require(s.moving == ((status & mb::status_bit::moving) != 0), "moving bit");
+  require(s.moving == ((status & map->bit.moving) != 0), "moving bit");
   require(!(s.moving && s.in_position), "a moving axis is not in position");
   require(!(decoded->rebooted && s.homed), "a rebooted axis is not homed");
   require(s.faults.limit == (decoded->limit_low || decoded->limit_high), "limit fault");
-  const mb::DecodedStatus direct = mb::decode_status(status, decoded->position_steps,
-                                                     profile.steps_per_radian());
+  const mb::DecodedStatus direct = mb::decode_status(status, decoded->position_steps, scale.steps_per_radian(), *map);
   require(direct.state.position == s.position, "decode_status agrees with decode_poll_block");
   return Outcome::accepted;
 }

@@ -86,7 +86,7 @@ Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig
         rtu.parity = axis.parity;
         rtu.data_bits = axis.data_bits;
         rtu.stop_bits = axis.stop_bits;
-        if (axis.frame_gap) rtu.frame_gap = std::chrono::microseconds(std::lround(*axis.frame_gap * 1e6));
+        if (axis.frame_gap) options.rtu_frame_gap = std::chrono::microseconds(std::lround(*axis.frame_gap * 1e6));
         return gm::ModbusLink::rtu(rtu, options);
       }();
       links_.push_back(link ? *link : nullptr);

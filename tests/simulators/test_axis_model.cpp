@@ -10,8 +10,10 @@
 #include <thread>
 
 #include "gonio/sim/axis_model.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::sim;
+using namespace gonio::test::gonio_default_map;  // the map as docs/devices/gonio-default.md writes it
 
 namespace {
 
@@ -278,7 +280,7 @@ TEST(SimAxis, RegistersIdentityAndExceptions) {
 TEST(SimAxis, LowFirstWordOrder) {
   VirtualClock clock(10000.0);
   SimAxisConfig config = quiet_config();
-  config.high_word_first = false;
+  config.profile.word_order = gonio::profile::WordOrder::low_first;
   SimAxis axis(config, clock);
   const std::int32_t target = -70000;  // -70 deg: both words matter
   const auto raw = static_cast<std::uint32_t>(target);

@@ -16,8 +16,10 @@
 #include "gonio/sim/axis_model.hpp"
 #include "gonio/sim/faults.hpp"
 #include "gonio/sim/modbus_server.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::sim;
+using namespace gonio::test::gonio_default_map;  // the map as docs/devices/gonio-default.md writes it
 
 namespace {
 

@@ -1,5 +1,5 @@
 // ModbusServer over real wires: raw libmodbus clients on TCP and RTU (pty), and mbpoll run as a
-// child process with exactly the commands of docs/register-map.md.
+// child process with exactly the commands of docs/devices/gonio-default.md.
 #include <gtest/gtest.h>
 #include <modbus/modbus.h>
 #include <spawn.h>
@@ -19,10 +19,12 @@
 #include <vector>
 
 #include "gonio/sim/modbus_server.hpp"
+#include "controller_profiles.hpp"
 
 extern char** environ;
 
 using namespace gonio::sim;
+using namespace gonio::test::gonio_default_map;  // the map as docs/devices/gonio-default.md writes it
 
 namespace {
 
@@ -108,9 +110,9 @@ std::vector<std::string> split(const std::string& text) {
   return words;
 }
 
-// The mbpoll command lines of docs/register-map.md, in order, without their comments.
+// The mbpoll command lines of docs/devices/gonio-default.md, in order, without their comments.
 std::vector<std::string> documented_mbpoll_commands() {
-  std::ifstream in(source_dir() + "/docs/register-map.md");
+  std::ifstream in(source_dir() + "/docs/devices/gonio-default.md");
   std::vector<std::string> commands;
   for (std::string line; std::getline(in, line);) {
     if (line.rfind("mbpoll -m tcp", 0) != 0) continue;
@@ -157,7 +159,7 @@ TEST(ModbusServer, MbpollReadsAndWritesAsTheRegisterMapSays) {
       std::replace(args.begin(), args.end(), std::string("15020"), std::to_string(port));
       return args;
     }
-    ADD_FAILURE() << "docs/register-map.md has no mbpoll example for -r " << reference
+    ADD_FAILURE() << "docs/devices/gonio-default.md has no mbpoll example for -r " << reference
                   << (write.empty() ? "" : " -- " + write);
     return std::vector<std::string>{"false"};
   };

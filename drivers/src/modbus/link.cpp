@@ -324,8 +324,8 @@ Result<std::shared_ptr<ModbusLink>> ModbusLink::rtu(const RtuEndpoint& endpoint,
   if (endpoint.stop_bits != 1 && endpoint.stop_bits != 2) {
     return invalid("Modbus RTU stop bits must be 1 or 2, got " + std::to_string(endpoint.stop_bits));
   }
-  if (endpoint.frame_gap && (endpoint.frame_gap->count() <= 0 || *endpoint.frame_gap > std::chrono::seconds(1))) {
-    return invalid("Modbus RTU frame gap must be 1 us .. 1 s, got " + std::to_string(endpoint.frame_gap->count()) + " us");
+  if (options.rtu_frame_gap && (options.rtu_frame_gap->count() <= 0 || *options.rtu_frame_gap > std::chrono::seconds(1))) {
+    return invalid("Modbus RTU frame gap must be 1 us .. 1 s, got " + std::to_string(options.rtu_frame_gap->count()) + " us");
   }
   modbus_t* ctx = modbus_new_rtu(endpoint.device.c_str(), endpoint.baud, endpoint.parity,
                                  endpoint.data_bits, endpoint.stop_bits);
@@ -338,7 +338,7 @@ Result<std::shared_ptr<ModbusLink>> ModbusLink::rtu(const RtuEndpoint& endpoint,
   impl->is_tcp = false;
   const int bits = 1 + endpoint.data_bits + (endpoint.parity == 'N' ? 0 : 1) + endpoint.stop_bits;
   impl->char_seconds = bits / static_cast<double>(endpoint.baud);
-  impl->gap_seconds = endpoint.frame_gap ? static_cast<double>(endpoint.frame_gap->count()) * 1e-6
+  impl->gap_seconds = options.rtu_frame_gap ? static_cast<double>(options.rtu_frame_gap->count()) * 1e-6
                      : endpoint.baud > 19200 ? 1.75e-3
                                              : 3.5 * impl->char_seconds;
   impl->wake_fd = make_wake_fd();

@@ -1,6 +1,6 @@
 #!/usr/bin/python3
 """An independent Modbus TCP peer for the driver tests: pymodbus (3.0.x) serving the register
-profile `gonio-default` of docs/register-map.md for several unit ids, with minimal dynamics: a
+profile `gonio-default` of docs/devices/gonio-default.md for several unit ids, with minimal dynamics: a
 move or homing completes after a few STATUS reads and jumps to its end point.
 
 Usage: pymodbus_axis_server.py [--port P] [--units 1,2] [--ticks N]

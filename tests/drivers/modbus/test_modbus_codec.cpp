@@ -10,9 +10,25 @@
 #include "gonio/drivers/modbus_link.hpp"
 #include "gonio/drivers/modbus_log.hpp"
 #include "gonio/drivers/modbus_profile.hpp"
+#include "gonio/profile/families.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::drivers;
 using namespace gonio::drivers::modbus;
+using namespace gonio::test::gonio_default_map;  // the map as docs/devices/gonio-default.md writes it
+
+namespace {
+
+const gonio::profile::GonioDefaultMap& map() {
+  static const auto m = std::get<gonio::profile::GonioDefaultMap>(gonio::profile::gonio_default_map(gonio::test::gonio_default()));
+  return m;
+}
+DecodedStatus decode_status(std::uint16_t status, std::int32_t steps, double spr) {
+  return gonio::drivers::modbus::decode_status(status, steps, spr, map());
+}
+constexpr double kDefaultStepsPerRadian = 1000.0 * 180.0 / std::numbers::pi;
+
+}  // namespace
 
 TEST(ModbusCodec, Int32HighFirstPutsHighWordFirst) {
   const auto w = encode_i32(0x12345678, WordOrder::high_first);
@@ -67,35 +83,54 @@ TEST(ModbusCodec, WordOrderNames) {
 }
 
 TEST(ModbusProfile, DefaultMatchesRegisterMap) {
-  auto p = builtin_profile("gonio-default");
-  ASSERT_TRUE(p);
-  EXPECT_EQ(p->control, 0);
-  EXPECT_EQ(p->status, 1);
-  EXPECT_EQ(p->target, 2);
-  EXPECT_EQ(p->position, 4);
-  EXPECT_EQ(p->speed, 6);
-  EXPECT_EQ(p->acceleration, 8);
-  EXPECT_EQ(p->home_offset, 10);
-  EXPECT_EQ(p->window, 12);
-  EXPECT_EQ(p->fault_code, 13);
-  EXPECT_EQ(p->move_count, 14);
-  EXPECT_EQ(p->ident, 100);
-  EXPECT_EQ(p->firmware, 104);
-  EXPECT_EQ(p->word_order, WordOrder::high_first);
+  // profiles/gonio-default.toml against the document's table (controller_profiles.hpp).
+  const auto& p = map();
+  EXPECT_EQ(p.control, reg::control);
+  EXPECT_EQ(p.status, reg::status);
+  EXPECT_EQ(p.target, reg::target);
+  EXPECT_EQ(p.position, reg::position);
+  EXPECT_EQ(p.speed, reg::speed);
+  EXPECT_EQ(p.acceleration, reg::accel);
+  EXPECT_EQ(p.home_offset, reg::home_offset);
+  EXPECT_EQ(p.window, reg::window);
+  EXPECT_EQ(p.fault_code, reg::fault_code);
+  EXPECT_EQ(p.move_count, reg::move_count);
+  EXPECT_EQ(p.ident, reg::ident);
+  EXPECT_EQ(p.ident_registers, 4);
+  EXPECT_EQ(p.firmware, reg::firmware);
+  EXPECT_EQ(p.word_order, WordOrder::high_first);
+  EXPECT_EQ(p.bit.moving, status_bit::moving);
+  EXPECT_EQ(p.bit.in_position, status_bit::in_position);
+  EXPECT_EQ(p.bit.homed, status_bit::homed);
+  EXPECT_EQ(p.bit.stall, status_bit::stall);
+  EXPECT_EQ(p.bit.following_error, status_bit::following_error);
+  EXPECT_EQ(p.bit.limit_low, status_bit::limit_low);
+  EXPECT_EQ(p.bit.limit_high, status_bit::limit_high);
+  EXPECT_EQ(p.bit.home_switch, status_bit::home_switch);
+  EXPECT_EQ(p.bit.fault_latched, status_bit::fault_latched);
+  EXPECT_EQ(p.bit.rebooted, status_bit::rebooted);
+  EXPECT_EQ(p.code.move, 1);
+  EXPECT_EQ(p.code.home, 2);
+  EXPECT_EQ(p.code.stop, 3);
+  EXPECT_EQ(p.code.clear_faults, 4);
+  EXPECT_EQ(p.code.emergency_stop, 5);
+  EXPECT_EQ(p.model, "GOAX-100");
   // The poll reads addresses 0..5? No: STATUS..POSITION is 1..5.
-  EXPECT_EQ(p->poll_block_start(), 1);
-  EXPECT_EQ(p->poll_block_count(), 5);
-  EXPECT_FALSE(p->validate()) << p->validate().value_or("");
-  EXPECT_FALSE(builtin_profile("acme"));
+  EXPECT_EQ(p.poll_block_start(), 1);
+  EXPECT_EQ(p.poll_block_count(), 5);
+  EXPECT_FALSE(gonio::profile::check_profile(gonio::test::gonio_default()));
+  EXPECT_FALSE(gonio::protocol::builtin_profile("acme"));
 }
 
 TEST(ModbusProfile, RejectsFarApartStatusAndPosition) {
-  RegisterProfile p;
-  p.position = 300;
-  EXPECT_NE(p.validate().value_or("").find("125 registers"), std::string::npos) << p.validate().value_or("");
-  p = RegisterProfile{};
-  p.steps_per_degree = 0;
-  EXPECT_NE(p.validate().value_or("").find("steps_per_degree"), std::string::npos);
+  auto p = gonio::test::gonio_default();
+  p.registers["position"].address = 300;
+  const auto problem = gonio::profile::check_profile(p);
+  ASSERT_TRUE(problem);
+  EXPECT_NE(problem->what.find("125"), std::string::npos) << problem->what;
+  AxisScale scale;
+  scale.steps_per_degree = 0;
+  EXPECT_NE(scale.validate().value_or("").find("steps_per_degree"), std::string::npos);
 }
 
 TEST(ModbusStatus, DecodesEveryBit) {
@@ -143,10 +178,10 @@ TEST(ModbusStatus, MovingIsNeverInPosition) {
 }
 
 TEST(ModbusStatus, PollBlockUsesProfileOffsetsAndWordOrder) {
-  RegisterProfile p;
+  auto p = map();
   const auto pos = encode_i32(-123456, WordOrder::high_first);
   const std::uint16_t block[] = {status_bit::homed, 0, 0, pos[0], pos[1]};
-  auto d = decode_poll_block(block, p);
+  auto d = decode_poll_block(block, p, kDefaultStepsPerRadian);
   ASSERT_TRUE(d.ok());
   EXPECT_EQ(d->position_steps, -123456);
   EXPECT_TRUE(d->state.homed);
@@ -154,10 +189,10 @@ TEST(ModbusStatus, PollBlockUsesProfileOffsetsAndWordOrder) {
   p.word_order = WordOrder::low_first;
   const auto low = encode_i32(-123456, WordOrder::low_first);
   const std::uint16_t block_low[] = {0, 0, 0, low[0], low[1]};
-  EXPECT_EQ(decode_poll_block(block_low, p)->position_steps, -123456);
+  EXPECT_EQ(decode_poll_block(block_low, p, kDefaultStepsPerRadian)->position_steps, -123456);
 
   const std::uint16_t short_block[] = {0, 0, 0};
-  auto bad = decode_poll_block(short_block, p);
+  auto bad = decode_poll_block(short_block, p, kDefaultStepsPerRadian);
   ASSERT_FALSE(bad.ok());
   EXPECT_EQ(bad.error().kind, ErrorKind::protocol);
 }
@@ -268,19 +303,20 @@ TEST(ModbusAxisSettings, NamesWhatIsWrong) {
   s.soft_max = 1.0;
   s.backlash = 0.001;
   s.in_position_window = 0.0001;
-  EXPECT_FALSE(ModbusAxis::validate(s, RegisterProfile{})) << ModbusAxis::validate(s, RegisterProfile{}).value_or("");
+  const ModbusAxis axis(nullptr, 1, gonio::test::gonio_default());
+  EXPECT_FALSE(axis.validate(s)) << axis.validate(s).value_or("");
   auto bad = s;
   bad.speed = -1;
-  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("speed"), std::string::npos);
+  EXPECT_NE(axis.validate(bad).value_or("").find("speed"), std::string::npos);
   bad = s;
   bad.soft_min = 2.0;
-  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("soft limits"), std::string::npos);
+  EXPECT_NE(axis.validate(bad).value_or("").find("soft limits"), std::string::npos);
   bad = s;
   bad.backlash_side = 0;
-  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("backlash_side"), std::string::npos);
+  EXPECT_NE(axis.validate(bad).value_or("").find("backlash_side"), std::string::npos);
   bad = s;
   bad.in_position_window = 10.0;  // 573k steps: too big for a u16
-  EXPECT_NE(ModbusAxis::validate(bad, {}).value_or("").find("in_position_window"), std::string::npos);
+  EXPECT_NE(axis.validate(bad).value_or("").find("in_position_window"), std::string::npos);
 }
 
 TEST(ModbusLinkStats, QuantilesFromBuckets) {
@@ -313,7 +349,7 @@ TEST(ModbusStatus, GonioDefaultReportsNoStopInput) {
   // The profile has no STATUS bit for the controller's hardware stop input: the field stays
   // empty, whatever the word says, rather than claiming the input is inactive.
   const std::uint16_t block[] = {0xFFFF, 0, 0, 0, 0};
-  auto d = decode_poll_block(block, RegisterProfile{});
+  auto d = decode_poll_block(block, map(), kDefaultStepsPerRadian);
   ASSERT_TRUE(d.ok());
   EXPECT_FALSE(d->state.stop_input.has_value());
 }

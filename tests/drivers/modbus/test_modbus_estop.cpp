@@ -25,6 +25,7 @@
 
 #include "gonio/drivers/modbus_axis.hpp"
 #include "test_server.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::drivers;
 using namespace gonio::drivers::modbus;
@@ -140,7 +141,7 @@ class ModbusEstop : public ::testing::TestWithParam<bool> {};
 // On RTU the stop follows the frame in flight: the server sees whole frames only, in order.
 TEST_P(ModbusEstop, StopDoesNotWaitForAPollWhoseReplyIsDropped) {
   Rig rig(GetParam(), options(2000ms, 1000ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.link->reset_stats();
   rig.server->push_faults({{ServerFault::timeout, 0, 3}});  // the next read is never answered
@@ -178,7 +179,7 @@ TEST_P(ModbusEstop, StopDoesNotWaitForAPollWhoseReplyIsDropped) {
 // it, and the poll's retry goes out after the stop, at once (the backoff ends early).
 TEST_P(ModbusEstop, StopDoesNotWaitForABackoff) {
   Rig rig(GetParam(), options(50ms, 2000ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.server->push_faults({{ServerFault::timeout, 0, 3}});
   std::optional<Result<AxisState>> polled;
@@ -213,7 +214,7 @@ TEST(ModbusEstopTcp, StopDoesNotWaitForAReconnectLoop) {
   auto o = options(2000ms, 1000ms);
   o.max_reconnects = 5;
   Rig rig(false, o);
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.server->pause_listening();
   std::optional<Result<AxisState>> polled;
@@ -257,7 +258,7 @@ TEST(ModbusEstopTcp, StopDoesNotWaitForAConnectThatHangs) {
   o.max_reconnects = 0;
   o.urgent_connect_timeout = 100ms;
   auto link = *ModbusLink::tcp({"127.0.0.1", ntohs(addr.sin_port)}, o);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   std::optional<Result<AxisState>> polled;
   std::thread poller([&] { polled = axis.poll(); });
   while (link->stats().connects == 0) std::this_thread::yield();  // the poll's connect is under way
@@ -284,7 +285,7 @@ TEST(ModbusEstopTcp, StopDoesNotWaitForAConnectThatHangs) {
 // check just before the stop would): after the stop, the server sees reads only.
 TEST_P(ModbusEstop, NoWriteReachesTheUnitAfterTheStop) {
   Rig rig(GetParam(), options(250ms, 1ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.move_to(5.0 * kDeg).ok());
   for (int i = 0; i < 20 && axis.poll()->moving; ++i) {
@@ -367,7 +368,7 @@ TEST_P(ModbusEstop, NoWriteReachesTheUnitAfterTheStop) {
 // final leg is never commanded (the sequence died with the stop), the axis reports itself at rest.
 TEST_P(ModbusEstop, APendingTakeUpLegIsVoidedNotResumed) {
   Rig rig(GetParam(), options(250ms, 1ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.move_to(5.0 * kDeg).ok());
   for (int i = 0; i < 20 && axis.poll()->moving; ++i) {
@@ -387,7 +388,7 @@ TEST_P(ModbusEstop, APendingTakeUpLegIsVoidedNotResumed) {
 // The hold is per unit: another axis on the same link keeps moving.
 TEST(ModbusEstopTcp, TheHoldIsPerUnit) {
   Rig rig(false, options(250ms, 1ms), {1, 2});
-  ModbusAxis a1(rig.link, 1), a2(rig.link, 2);
+  ModbusAxis a1(rig.link, 1, gonio::test::gonio_default()), a2(rig.link, 2, gonio::test::gonio_default());
   ASSERT_TRUE(a1.configure(settings()).ok());
   ASSERT_TRUE(a2.configure(settings()).ok());
   ASSERT_TRUE(a1.emergency_stop().ok());
@@ -407,7 +408,7 @@ TEST(ModbusEstopTcp, TheHoldIsPerUnit) {
 // by hand, at once (no retry, no backoff); the axis stays held.
 TEST_P(ModbusEstop, RefusedStopNamesTheAxisAtOnce) {
   Rig rig(GetParam(), options(2000ms, 1000ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.server->push_faults({{ServerFault::exception, 4, 6}});
   const auto t0 = Clock::now();
@@ -434,7 +435,7 @@ TEST_P(ModbusEstop, ALostStopFrameIsSentAgainAfterTheUrgentTimeout) {
   LinkOptions o = options(2000ms, 1000ms);
   o.urgent_response_timeout = 25ms;
   Rig rig(GetParam(), o);
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.server->push_faults({{ServerFault::timeout, 0, 6}});
   const auto t0 = Clock::now();
@@ -467,7 +468,7 @@ TEST_P(ModbusEstop, UnreachableControllerIsReportedAtOnce) {
     ASSERT_TRUE(link->read_registers(1, 1, 5).ok());  // connected
     rig->server.reset();                              // and now the controller is gone
   }
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   const auto t0 = Clock::now();
   const Status st = axis.emergency_stop();
   EXPECT_LT(Clock::now() - t0, kBound);
@@ -485,7 +486,7 @@ TEST_P(ModbusEstop, UnreachableControllerIsReportedAtOnce) {
 // confirmation: the stop is reported refused. The pre-empted write then meets the hold.
 TEST_P(ModbusEstop, LateReplyIsNeverTakenForTheStopsReply) {
   Rig rig(GetParam(), options(2000ms, 1000ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.server->push_faults({{ServerFault::late, 0, 6}, {ServerFault::exception, 4, 6}});
   std::optional<Status> written;
@@ -511,7 +512,7 @@ TEST_P(ModbusEstop, LateReplyIsNeverTakenForTheStopsReply) {
 // the stop is confirmed by its own reply and the read, sent again, gets its own.
 TEST_P(ModbusEstop, LateReadReplyIsDiscarded) {
   Rig rig(GetParam(), options(2000ms, 1000ms));
-  ModbusAxis axis(rig.link, 1);
+  ModbusAxis axis(rig.link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   rig.server->set_reg(1, 5, 1234);
   rig.server->push_faults({{ServerFault::late, 0, 3}});

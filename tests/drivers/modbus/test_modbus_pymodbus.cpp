@@ -1,4 +1,4 @@
-// The driver against an independent Modbus implementation: pymodbus serving docs/register-map.md
+// The driver against an independent Modbus implementation: pymodbus serving docs/devices/gonio-default.md
 // for units 1 and 2 (pymodbus_axis_server.py), started as a child process, over ONE TCP link.
 #include <gtest/gtest.h>
 
@@ -10,6 +10,7 @@
 
 #include "child_process.hpp"  // tests/support
 #include "gonio/drivers/modbus_axis.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::drivers;
 using namespace gonio::drivers::modbus;
@@ -76,7 +77,7 @@ class ModbusPymodbus : public ::testing::Test {
 }  // namespace
 
 TEST_F(ModbusPymodbus, TwoUnitsOnOneLinkConfigureMovePollHomeStop) {
-  ModbusAxis sample(link_, 1), detector(link_, 2);
+  ModbusAxis sample(link_, 1, gonio::test::gonio_default()), detector(link_, 2, gonio::test::gonio_default());
   ASSERT_TRUE(sample.configure(settings(30, 60)).ok());
   ASSERT_TRUE(detector.configure(settings(40, 80)).ok());
   // What configure wrote, read back through the peer.
@@ -139,7 +140,7 @@ TEST_F(ModbusPymodbus, PeerExceptionsMapToCodes) {
   ASSERT_FALSE(st.ok());
   EXPECT_EQ(st.error().native_code, 3);
   // A move while homing: 06 busy, retryable.
-  ModbusAxis axis(link_, 2);
+  ModbusAxis axis(link_, 2, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings(30, 60)).ok());
   ASSERT_TRUE(axis.home().ok());
   st = axis.move_to(1.0 * kDeg);
@@ -148,11 +149,11 @@ TEST_F(ModbusPymodbus, PeerExceptionsMapToCodes) {
   EXPECT_TRUE(st.error().retryable);
 }
 
-// The mbpoll commands of docs/register-map.md, run as written (port substituted) against the
+// The mbpoll commands of docs/devices/gonio-default.md, run as written (port substituted) against the
 // peer: the reads show what the page says, the writes make a move.
 TEST_F(ModbusPymodbus, RegisterMapMbpollExamplesWork) {
-  std::ifstream doc(std::string(GONIO_SOURCE_DIR) + "/docs/register-map.md");
-  ASSERT_TRUE(doc) << "docs/register-map.md not found";
+  std::ifstream doc(std::string(GONIO_SOURCE_DIR) + "/docs/devices/gonio-default.md");
+  ASSERT_TRUE(doc) << "docs/devices/gonio-default.md not found";
   std::vector<std::vector<std::string>> commands;
   for (std::string line; std::getline(doc, line);) {
     if (line.rfind("mbpoll -", 0) != 0) continue;  // the commands, not the prose
@@ -180,7 +181,7 @@ TEST_F(ModbusPymodbus, RegisterMapMbpollExamplesWork) {
   EXPECT_NE(outputs[2].find("[4]: \t0"), std::string::npos) << outputs[2];
   EXPECT_EQ(read_i32(*link_, 1, 2), 5000);             // TARGET written by the page's command
   EXPECT_EQ((*link_->read_registers(1, 0, 1))[0], 1);  // CONTROL = 1: the move started
-  ModbusAxis axis(link_, 1);
+  ModbusAxis axis(link_, 1, gonio::test::gonio_default());
   const auto s = settle(axis);
   EXPECT_NEAR(s.position, 5.0 * kDeg, 1e-9);
   EXPECT_FALSE(axis.last_status().rebooted);  // cleared by the page's CONTROL = 4

@@ -9,6 +9,7 @@
 
 #include "gonio/drivers/modbus_axis.hpp"
 #include "test_server.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::drivers;
 using namespace gonio::drivers::modbus;
@@ -47,7 +48,7 @@ std::shared_ptr<ModbusLink> rtu_link(const TestModbusServer& server, int max_ret
 TEST(ModbusRtu, ConfigureMovePollOverAPty) {
   auto server = TestModbusServer::rtu(3);
   auto link = rtu_link(*server);
-  ModbusAxis axis(link, 3);
+  ModbusAxis axis(link, 3, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   EXPECT_EQ(server->reg32(3, 6), 30000);
   EXPECT_EQ(axis.identity()->model, "GOAX-100");
@@ -72,7 +73,7 @@ TEST(ModbusRtu, ConfigureMovePollOverAPty) {
 TEST(ModbusRtu, CorruptedCrcIsRetried) {
   auto server = TestModbusServer::rtu(1);
   auto link = rtu_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   link->reset_stats();
   server->push_faults({{ServerFault::corrupt}});
@@ -87,7 +88,7 @@ TEST(ModbusRtu, CorruptedCrcIsRetried) {
 TEST(ModbusRtu, PersistentCrcErrorsFailAsCrc) {
   auto server = TestModbusServer::rtu(1);
   auto link = rtu_link(*server, 2);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->push_faults({{ServerFault::corrupt}, {ServerFault::corrupt}, {ServerFault::corrupt}});
   auto r = axis.poll();
@@ -100,7 +101,7 @@ TEST(ModbusRtu, PersistentCrcErrorsFailAsCrc) {
 TEST(ModbusRtu, TimeoutThenRetrySucceeds) {
   auto server = TestModbusServer::rtu(1);
   auto link = rtu_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   link->reset_stats();
   server->push_faults({{ServerFault::timeout}});
@@ -113,7 +114,7 @@ TEST(ModbusRtu, TimeoutThenRetrySucceeds) {
 TEST(ModbusRtu, ExceptionReplyOverRtu) {
   auto server = TestModbusServer::rtu(1);
   auto link = rtu_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->push_faults({{ServerFault::exception, 3}});
   auto st = axis.home();

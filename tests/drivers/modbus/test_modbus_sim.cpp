@@ -11,6 +11,7 @@
 #include "gonio/sim/axis_model.hpp"
 #include "gonio/sim/faults.hpp"
 #include "gonio/sim/modbus_server.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::drivers;
 using namespace gonio::drivers::modbus;
@@ -71,7 +72,7 @@ struct SimRig {
       const int port = server.add_tcp({&axis});
       link = *ModbusLink::tcp({"127.0.0.1", port}, o);
     }
-    driver = std::make_unique<ModbusAxis>(link, 1);
+    driver = std::make_unique<ModbusAxis>(link, 1, gonio::test::gonio_default());
   }
   // Polls until the axis stops, bounded in count and in wall time.
   AxisState settle() {

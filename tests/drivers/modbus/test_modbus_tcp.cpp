@@ -7,6 +7,7 @@
 
 #include "gonio/drivers/modbus_axis.hpp"
 #include "test_server.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::drivers;
 using namespace gonio::drivers::modbus;
@@ -64,7 +65,7 @@ AxisState settle(ModbusAxis& axis, int max_polls = 50) {
 TEST(ModbusTcp, ConfigureWritesRegistersAndReadsIdentity) {
   auto server = TestModbusServer::tcp({1, 2});
   auto link = tcp_link(*server);
-  ModbusAxis a1(link, 1), a2(link, 2);
+  ModbusAxis a1(link, 1, gonio::test::gonio_default()), a2(link, 2, gonio::test::gonio_default());
   ASSERT_TRUE(a1.configure(settings()).ok());
   auto s2 = settings();
   s2.speed = 40.0 * kDeg;
@@ -85,7 +86,7 @@ TEST(ModbusTcp, ConfigureWritesRegistersAndReadsIdentity) {
 TEST(ModbusTcp, WrongModelIsRefused) {
   auto server = TestModbusServer::tcp({1});
   server->set_reg(1, 100, ('X' << 8) | 'Y');
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   auto st = axis.configure(settings());
   ASSERT_FALSE(st.ok());
   EXPECT_NE(st.error().message.find("XYAX-100"), std::string::npos) << st.error().message;
@@ -94,7 +95,7 @@ TEST(ModbusTcp, WrongModelIsRefused) {
 
 TEST(ModbusTcp, MoveFromBelowIsOneLeg) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.move_to(5.0 * kDeg).ok());
   EXPECT_EQ(server->reg32(1, 2), 5000);
@@ -108,7 +109,7 @@ TEST(ModbusTcp, MoveFromBelowIsOneLeg) {
 
 TEST(ModbusTcp, MoveFromAboveTakesUpBacklashInTwoLegs) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.move_to(5.0 * kDeg).ok());
   settle(axis);
@@ -138,7 +139,7 @@ TEST(ModbusTcp, MoveFromAboveTakesUpBacklashInTwoLegs) {
 
 TEST(ModbusTcp, TakeUpIsClampedAtTheSoftLimit) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.move_to(-184.99 * kDeg).ok());  // from 0, above: take-up would be -185.01
   settle(axis);
@@ -154,7 +155,7 @@ TEST(ModbusTcp, TakeUpIsClampedAtTheSoftLimit) {
 
 TEST(ModbusTcp, TargetOutsideSoftLimitsIsRefusedWithoutTraffic) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   const auto before = server->requests();
   auto st = axis.move_to(190.0 * kDeg);
@@ -171,7 +172,7 @@ TEST(ModbusTcp, TargetOutsideSoftLimitsIsRefusedWithoutTraffic) {
 TEST(ModbusTcp, TwoUnitsShareOneLinkIndependently) {
   auto server = TestModbusServer::tcp({1, 2});
   auto link = tcp_link(*server);
-  ModbusAxis a1(link, 1), a2(link, 2);
+  ModbusAxis a1(link, 1, gonio::test::gonio_default()), a2(link, 2, gonio::test::gonio_default());
   ASSERT_TRUE(a1.configure(settings()).ok());
   ASSERT_TRUE(a2.configure(settings()).ok());
   ASSERT_TRUE(a1.move_to(10.0 * kDeg).ok());
@@ -188,7 +189,7 @@ TEST(ModbusTcp, TwoUnitsShareOneLinkIndependently) {
 
 TEST(ModbusTcp, HomeStopEmergencyStop) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->set_reg(1, 11, 250);  // HOME_OFFSET = 250 steps
   ASSERT_TRUE(axis.home().ok());
@@ -209,7 +210,7 @@ TEST(ModbusTcp, HomeStopEmergencyStop) {
 TEST(ModbusTcp, TimeoutsAreRetriedWithBackoff) {
   auto server = TestModbusServer::tcp({1});
   auto link = tcp_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   link->reset_stats();
   server->push_faults({{ServerFault::timeout}, {ServerFault::timeout}});
@@ -233,7 +234,7 @@ TEST(ModbusTcp, TimeoutsBeyondTheRetryBudgetFail) {
   options.max_retries = 2;
   options.log = [&](LogLevel, const std::string& m) { logs.push_back(m); };
   auto link = tcp_link(*server, options);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->push_faults({{ServerFault::timeout}, {ServerFault::timeout}, {ServerFault::timeout}});
   auto r = axis.poll();
@@ -251,7 +252,7 @@ TEST(ModbusTcp, TimeoutsBeyondTheRetryBudgetFail) {
 TEST(ModbusTcp, ExceptionReplyCarriesItsCode) {
   auto server = TestModbusServer::tcp({1});
   auto link = tcp_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->push_faults({{ServerFault::exception, 2}});
   auto r = axis.poll();
@@ -271,7 +272,7 @@ TEST(ModbusTcp, ExceptionReplyCarriesItsCode) {
 TEST(ModbusTcp, DroppedConnectionIsReconnected) {
   auto server = TestModbusServer::tcp({1});
   auto link = tcp_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->push_faults({{ServerFault::drop}});
   auto r = axis.poll();
@@ -289,7 +290,7 @@ TEST(ModbusTcp, ServerGoneIsDisconnectedError) {
   options.max_reconnects = 1;
   auto link = ModbusLink::tcp({"127.0.0.1", port}, options);
   ASSERT_TRUE(link.ok());
-  ModbusAxis axis(*link, 1);
+  ModbusAxis axis(*link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server.reset();  // the port is closed now
   auto r = axis.poll();
@@ -301,7 +302,7 @@ TEST(ModbusTcp, ServerGoneIsDisconnectedError) {
 TEST(ModbusTcp, GarbledReplyIsRetried) {
   auto server = TestModbusServer::tcp({1});
   auto link = tcp_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   link->reset_stats();
   server->push_faults({{ServerFault::corrupt}});
@@ -313,7 +314,7 @@ TEST(ModbusTcp, GarbledReplyIsRetried) {
 
 TEST(ModbusTcp, StallAbortsTheSequenceAndIsReported) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.move_to(5.0 * kDeg).ok());
   settle(axis);
@@ -333,7 +334,7 @@ TEST(ModbusTcp, StallAbortsTheSequenceAndIsReported) {
 
 TEST(ModbusTcp, RebootIsLostHoming) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   ASSERT_TRUE(axis.home().ok());
   ASSERT_TRUE(settle(axis).homed);
@@ -346,7 +347,7 @@ TEST(ModbusTcp, RebootIsLostHoming) {
 
 TEST(ModbusTcp, InvalidSettingsSendNothing) {
   auto server = TestModbusServer::tcp({1});
-  ModbusAxis axis(tcp_link(*server), 1);
+  ModbusAxis axis(tcp_link(*server), 1, gonio::test::gonio_default());
   auto s = settings();
   s.soft_min = s.soft_max;
   auto st = axis.configure(s);
@@ -360,7 +361,7 @@ TEST(ModbusTcp, InvalidSettingsSendNothing) {
 TEST(ModbusTcp, StatsSummaryNamesErrors) {
   auto server = TestModbusServer::tcp({1});
   auto link = tcp_link(*server);
-  ModbusAxis axis(link, 1);
+  ModbusAxis axis(link, 1, gonio::test::gonio_default());
   ASSERT_TRUE(axis.configure(settings()).ok());
   server->push_faults({{ServerFault::timeout}});
   ASSERT_TRUE(axis.poll().ok());

@@ -54,9 +54,6 @@ struct RtuEndpoint {
   char parity = 'N';   // N, E or O
   int data_bits = 8;
   int stop_bits = 1;
-  // The silence that ends a frame and must pass before the next one; empty: 3.5 characters, and
-  // 1.75 ms above 19200 baud (Modbus over serial line v1.02, 2.5.1.1). Some devices want more.
-  std::optional<std::chrono::microseconds> frame_gap;
 };
 
 struct LinkOptions {
@@ -75,6 +72,9 @@ struct LinkOptions {
   std::chrono::milliseconds urgent_response_timeout{25};
   // On a link that is down an urgent request tries one connect this long, then fails at once.
   std::chrono::milliseconds urgent_connect_timeout{100};
+  // RTU: the silence that ends a frame and must pass before the next one; empty: 3.5 characters,
+  // and 1.75 ms above 19200 baud (Modbus over serial line v1.02, 2.5.1.1). Some devices want more.
+  std::optional<std::chrono::microseconds> rtu_frame_gap;
   LogSink log;                                      // may be empty: no logs
   std::chrono::milliseconds log_window{10000};      // repeats inside it are collapsed
 

@@ -227,7 +227,7 @@ AxisConfig read_axis(const TomlTable& in, AxisPlaces& places) {
   // Default: 0.005 deg, but never less than the one step the window register can hold.
   const double window =
       in.number("in_position_window", std::max(0.005, 1.0 / steps_per_degree), Range::positive("degrees"));
-  // The window register counts whole steps (docs/register-map.md).
+  // The window register counts whole steps (docs/devices/gonio-default.md).
   if (window * steps_per_degree < 1.0 || window * steps_per_degree > 65535.0)
     in.fail("in_position_window",
             where + ": in_position_window = " + format_number(window) + " deg is " +

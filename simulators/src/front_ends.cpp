@@ -346,7 +346,10 @@ class AppliedMotionFrontEnd final : public FrontEnd {
   int read(SimAxis& a, double now, int address, int count, std::uint16_t* out) override {
     if (count < 1) return m_.exception.illegal_value;
     if (count > m_.max_registers) return m_.exception.too_many_registers;
-    if (address < 0 || !all_named(config_.profile, address, count)) return m_.exception.illegal_address;
+    // The drive's register space is one block (40001 up to its last register); the manual lists
+    // the registers it documents, with gaps (40003) that the poll's one read of 40001-40008 spans.
+    // Those read 0 (!); past the last register is exception 02.
+    if (address < 0 || static_cast<std::size_t>(address + count) > size_) return m_.exception.illegal_address;
     SimAxis::Controller& c = ctl(a);
     const SimAxisState s = evaluate(a, c, now);
     const double spd = config_.steps_per_degree;

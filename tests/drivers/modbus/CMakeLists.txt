@@ -9,7 +9,7 @@ file(GLOB GONIO_MODBUS_TESTS CONFIGURE_DEPENDS test_modbus_*.cpp)
 foreach(src ${GONIO_MODBUS_TESTS})
   get_filename_component(name ${src} NAME_WE)
   set(libs gonio_drivers gonio_modbus_test_server gonio_test_support)
-  if(name STREQUAL "test_modbus_sim")
+  if(name MATCHES "^test_modbus_(sim|applied_motion)")
     # Only once gonio-sim's Modbus server is implemented, not just declared.
     if(NOT TARGET gonio_sim OR NOT EXISTS ${PROJECT_SOURCE_DIR}/simulators/src/modbus_server.cpp)
       continue()

@@ -256,6 +256,51 @@ TEST(RigFile, TwoSpellingsOfOneEndpointAndUnitAreRefused) {
 }
 
 // The detector on an axis's Modbus port, however the port is written.
+// Both example axes on one RTU line: they share its settings, so they must agree on them.
+std::string rtu_line_rig(const std::string& second_axis_extra) {
+  std::string text = example_text();
+  for (int i = 0; i < 2; ++i) text = replaced(text, "driver = \"modbus-tcp\"", "driver = \"modbus-rtu\"");
+  text = replaced(text, "endpoint = \"127.0.0.1:15020\"", "endpoint = \"/dev/ttyUSB0\"\nbaud = 115200");
+  text = replaced(text, "endpoint = \"127.0.0.1:15020\"", "endpoint = \"/dev/ttyUSB0\"\nbaud = 115200" + second_axis_extra);
+  return text;
+}
+
+TEST(RigFile, AxesOnOneRtuLineMustAgreeOnItsSettings) {
+  const gp::Rig rig = gp::parse_rig(rtu_line_rig("\nparity = \"none\""), "line.toml");
+  ASSERT_EQ(rig.axes.size(), 2u);
+  EXPECT_EQ(rig.axes[1].parity, 'N');
+  for (const auto& [extra, key] : std::vector<std::pair<std::string, std::string>>{
+           {"\nparity = \"even\"", "parity"}, {"\nstop_bits = 2", "stop_bits"}, {"\nframe_gap = 0.004", "frame_gap"},
+           {"\nresponse_timeout = 0.5", "response_timeout"}}) {
+    const Refusal r = refusal(rtu_line_rig(extra));
+    EXPECT_NE(r.message.find("share the link /dev/ttyUSB0 but " + key + " differs"), std::string::npos) << r.message;
+    EXPECT_NE(r.message.find("'sample' and 'detector'"), std::string::npos) << r.message;
+  }
+}
+
+TEST(RigFile, AnAppliedMotionAxisTakesItsProfileAndOverrides) {
+  std::string text = replaced(example_text(), "profile = \"gonio-default\"", "profile = \"applied-motion\"");
+  const auto at = text.find("[[axis]]", text.find("name = \"sample\""));
+  text.insert(at, "[axis.overrides]\nword_order = \"low_first\"\nsettings.steps_per_rev = 25600\n"
+                  "registers.position = { address = 4 }\nalarm_bits.cw_limit = { fatal = true }\n\n");
+  const gp::Rig rig = gp::parse_rig(text, "am.toml");
+  const gp::AxisConfig& sample = rig.axes[0];
+  EXPECT_EQ(sample.profile, "applied-motion");
+  EXPECT_EQ(sample.controller.family, "applied-motion");
+  EXPECT_EQ(sample.controller.word_order, gp::WordOrder::low_first);
+  EXPECT_EQ(sample.word_order, gp::WordOrder::low_first);
+  EXPECT_EQ(sample.controller.integer("steps_per_rev"), 25600);
+  EXPECT_EQ(sample.controller.find_register("position")->address, 4);
+  EXPECT_EQ(sample.controller.find_register("position")->words, 2);  // kept: only the address changed
+  EXPECT_TRUE(sample.controller.alarm_bits.at("cw_limit").fatal);
+  EXPECT_EQ(sample.controller.alarm_bits.at("cw_limit").text, "CW limit");
+  EXPECT_EQ(rig.axes[1].controller.family, "gonio-default");
+  // The overrides survive the rig writer (gonio-sim --write-rig) as dotted keys.
+  const gp::Rig again = gp::parse_rig(gp::to_toml(rig), "again.toml");
+  EXPECT_EQ(again.axes[0].controller, sample.controller);
+  EXPECT_EQ(again.axes[0].overrides, sample.overrides);
+}
+
 TEST(RigFile, TheDetectorOnAnAxisEndpointIsRefused) {
   const std::string text = replaced(example_text(), "endpoint = \"127.0.0.1:15025\"", "endpoint = \"127.0.0.1:015020\"");
   const Refusal r = refusal(text);
@@ -335,5 +380,16 @@ INSTANTIATE_TEST_SUITE_P(
         BadCase{"bad_endpoint", "endpoint = \"127.0.0.1:15025\"", "endpoint = \"127.0.0.1\"",
                 "endpoint = \"127.0.0.1\"", 1, {"is not host:port"}},
         BadCase{"unknown_forbidden_key", "margin = 2.0", "min_separation = 2.0", "min_separation = 2.0", 1,
-                {"unknown key 'min_separation'", "sample_grazing", "did you mean 'margin'"}}),
+                {"unknown key 'min_separation'", "sample_grazing", "did you mean 'margin'"}},
+        BadCase{"broadcast_unit", "unit = 2", "unit = 0", "unit = 0", 1, {"unit = 0", "broadcast", "never replies"}},
+        BadCase{"unknown_profile", "profile = \"gonio-default\"", "profile = \"applied-motoin\"",
+                "profile = \"applied-motoin\"", 1,
+                {"unknown controller profile \"applied-motoin\"", "did you mean \"applied-motion\"", "profile_file"}},
+        BadCase{"misspelt_override", "settle = 0.1\n\n# Zones", "settle = 0.1\n[axis.overrides]\nsettings.modle = \"X\"\n\n# Zones",
+                "settings.modle", 1, {"modle", "did you mean 'model'"}},
+        BadCase{"override_breaks_the_family", "settle = 0.1\n\n# Zones",
+                "settle = 0.1\n[axis.overrides]\nstatus_bits.moving = 16\n\n# Zones", "status_bits.moving", 1,
+                {"moving", "does not fit the 16-bit word"}},
+        BadCase{"rtu_key_on_tcp", "unit = 2", "unit = 2\nparity = \"even\"", "parity = \"even\"", 1,
+                {"parity applies to modbus-rtu axes only"}}),
     [](const ::testing::TestParamInfo<BadCase>& param_info) { return std::string(param_info.param.title); });

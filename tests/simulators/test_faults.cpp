@@ -172,6 +172,18 @@ TEST(FaultScript, LoadNamesThePath) {
   std::remove(path.c_str());
 }
 
+TEST(FaultScript, AxisAlarmNamesAProfileAlarm) {
+  const FaultScript script =
+      FaultScript::parse("[[fault]]\nkind = \"axis.alarm\"\nunit = 2\nalarm = \"over_current\"\n", "inline", 1);
+  ASSERT_EQ(script.faults().size(), 1u);
+  EXPECT_EQ(script.faults()[0].kind, FaultKind::axis_alarm);
+  EXPECT_EQ(script.faults()[0].alarm, "over_current");
+  std::string error = parse_error("[[fault]]\nkind = \"axis.alarm\"\n");
+  EXPECT_NE(error.find("axis.alarm needs the alarm it raises"), std::string::npos) << error;
+  error = parse_error("[[fault]]\nkind = \"axis.stall\"\nalarm = \"over_current\"\n");
+  EXPECT_NE(error.find("key alarm does not apply to axis.stall"), std::string::npos) << error;
+}
+
 TEST(FaultScript, AfterAndCountPerUnit) {
   FaultScript script = FaultScript::parse(
       "[[fault]]\nkind = \"modbus.timeout\"\nunit = 1\nafter = 2\ncount = 3\n", "inline", 1);

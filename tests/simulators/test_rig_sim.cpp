@@ -4,13 +4,16 @@
 #include "gonio/sim/rig_sim.hpp"
 
 #include <gtest/gtest.h>
+#include <modbus.h>
 
 #include <unistd.h>
 
+#include <cerrno>
 #include <chrono>
 #include <cmath>
 #include <cstdint>
 #include <filesystem>
+#include <fstream>
 #include <string>
 
 #include "gonio/protocol/rig.hpp"
@@ -151,7 +154,9 @@ TEST(RigSim, MonitorReadsTheSourcePowerTimesItsRatio) {
   EXPECT_EQ(ready["monitor"]["identity"].get<std::string>().rfind("GONIO,MON-1", 0), 0u);
 }
 
-TEST(RigSim, RefusesTwoRtuAxesOnOneLine) {
+// Two RTU axes on one device are one multi-drop line: one pty, each axis a slave on it (the rig
+// file has made them agree on the line's settings). A frame for a unit the line lacks gets no reply.
+TEST(RigSim, ServesTwoRtuAxesOnOneLine) {
   gp::Rig rig = rig_with_free_ports();
   for (auto& axis : rig.axes) {
     axis.driver = gp::AxisDriver::modbus_rtu;
@@ -159,12 +164,51 @@ TEST(RigSim, RefusesTwoRtuAxesOnOneLine) {
     axis.baud = 115200;
   }
   rig.axes[1].unit = 2;
-  try {
-    gs::RigSim sim(rig, {});
-    FAIL() << "accepted";
-  } catch (const std::invalid_argument& error) {
-    EXPECT_NE(std::string(error.what()).find("share the RTU line /dev/ttyUSB0"), std::string::npos) << error.what();
+  gs::RigSim sim(rig, {});
+  const auto ready = sim.ready_json();
+  ASSERT_EQ(ready["modbus_rtu"].size(), 2u);
+  const std::string path = ready["modbus_rtu"][0]["path"];
+  EXPECT_EQ(ready["modbus_rtu"][1]["path"], path);
+  EXPECT_EQ(sim.served_rig().axes[0].endpoint, path);
+  EXPECT_EQ(sim.served_rig().axes[1].endpoint, path);
+
+  modbus_t* ctx = modbus_new_rtu(path.c_str(), 115200, 'N', 8, 1);
+  ASSERT_NE(ctx, nullptr);
+  ASSERT_EQ(modbus_connect(ctx), 0);
+  modbus_set_response_timeout(ctx, 0, 300000);
+  std::uint16_t ident[4] = {};
+  for (int unit : {1, 2}) {
+    modbus_set_slave(ctx, unit);
+    EXPECT_EQ(modbus_read_registers(ctx, 100, 4, ident), 4) << "unit " << unit << ": " << modbus_strerror(errno);
+    EXPECT_EQ(ident[0], ('G' << 8) | 'O');
   }
+  modbus_set_slave(ctx, 3);  // nobody on the line answers
+  EXPECT_EQ(modbus_read_registers(ctx, 100, 4, ident), -1);
+  EXPECT_EQ(errno, ETIMEDOUT);
+  modbus_set_slave(ctx, 1);  // and the line is still in step
+  EXPECT_EQ(modbus_read_registers(ctx, 100, 4, ident), 4) << modbus_strerror(errno);
+  modbus_close(ctx);
+  modbus_free(ctx);
+}
+
+// A scripted alarm must be one of the axis's profile: gonio-default has no alarm word.
+TEST(RigSim, RefusesAnAlarmTheAxisProfileLacks) {
+  const auto path = std::filesystem::temp_directory_path() / ("gonio-alarm-faults-" + std::to_string(::getpid()) + ".toml");
+  {
+    std::ofstream out(path);
+    out << "[[fault]]\nkind = \"axis.alarm\"\nunit = 1\nalarm = \"over_current\"\n";
+  }
+  gs::RigSimOptions options;
+  options.faults_path = path.string();
+  try {
+    gs::RigSim sim(rig_with_free_ports(), options);
+    ADD_FAILURE() << "accepted";
+  } catch (const std::invalid_argument& error) {
+    const std::string what = error.what();
+    EXPECT_NE(what.find("axis.alarm \"over_current\" for unit 1"), std::string::npos) << what;
+    EXPECT_NE(what.find("use axis.stall or axis.limit"), std::string::npos) << what;
+  }
+  std::filesystem::remove(path);
 }
 
 TEST(RigSim, ServesRtuAxesOnPtys) {

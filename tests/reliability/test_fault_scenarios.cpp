@@ -51,9 +51,11 @@ enum class Expect { complete, suspend, either };
 
 struct Scenario {
   Scenario(std::string name_, std::uint64_t seed_, std::vector<FaultSpec> faults_, Expect expect_ = Expect::either,
-           std::string reason_word_ = "", bool overload_expected_ = false, bool rtu_ = false)
+           std::string reason_word_ = "", bool overload_expected_ = false, bool rtu_ = false,
+           bool applied_motion_arm_ = false)
       : name(std::move(name_)), seed(seed_), faults(std::move(faults_)), expect(expect_),
-        reason_word(std::move(reason_word_)), overload_expected(overload_expected_), rtu(rtu_) {}
+        reason_word(std::move(reason_word_)), overload_expected(overload_expected_), rtu(rtu_),
+        applied_motion_arm(applied_motion_arm_) {}
   std::string name;
   std::uint64_t seed;
   std::vector<FaultSpec> faults;
@@ -61,6 +63,7 @@ struct Scenario {
   std::string reason_word;  // a suspension's reason must name this (when it must suspend)
   bool overload_expected;
   bool rtu;                 // the sample axis on a Modbus RTU line (a pty) instead of TCP
+  bool applied_motion_arm;  // the detector arm (unit 2) an Applied Motion drive (its twin)
 };
 
 void PrintTo(const Scenario& scenario, std::ostream* out) { *out << scenario.name << " (seed " << scenario.seed << ")"; }
@@ -101,6 +104,19 @@ std::string rtu_rig(const std::string& folder) {
 
 
 
+// The example rig with the detector arm (unit 2) an Applied Motion drive: profile applied-motion,
+// on the same TCP endpoint as the gonio-default sample axis.
+std::string applied_motion_rig(const std::string& folder) {
+  std::string rig = read_text_file(std::string(GONIO_SOURCE_DIR) + "/rigs/single-interface.toml");
+  const auto begin = rig.find("name = \"detector\"");
+  const auto at = rig.find("profile = \"gonio-default\"", begin);
+  if (begin == std::string::npos || at == std::string::npos) throw std::runtime_error("the example rig changed");
+  rig.replace(at, std::string("profile = \"gonio-default\"").size(), "profile = \"applied-motion\"");
+  const std::string path = folder + "/applied-motion-rig.toml";
+  write_text_file(path, rig);
+  return path;
+}
+
 std::vector<Scenario> scenarios() {
   return {
       {"modbus_timeout_burst", 7001, {{"modbus.timeout", 2, kArmRequests, 3, ""}}},
@@ -138,6 +154,13 @@ std::vector<Scenario> scenarios() {
         {"modbus.crc", 0, {0, 0}, 1, "probability = 0.004\n"},
         {"detector.garble", 0, {0, 0}, 1, "probability = 0.03\n"},
         {"axis.stall", 2, {0, 0}, 1, "probability = 0.03\n"}}},
+      // The Applied Motion twin's own faults on the detector arm: a fatal alarm mid-move suspends
+      // the run naming it; a power cycle (the drive comes back disabled, unhomed) is re-homed.
+      {"applied_motion_over_current_mid_move", 7019,
+       {{"axis.alarm", 2, kDetectorMoves, 1, "alarm = \"over_current\"\n"}}, Expect::suspend, "over-current", false,
+       false, true},
+      {"applied_motion_power_cycle_mid_move", 7020, {{"axis.reboot", 2, kDetectorMoves, 1, ""}}, Expect::complete, "",
+       false, false, true},
   };
 }
 
@@ -158,11 +181,11 @@ Outcome run_scenario(const Scenario& scenario, std::vector<std::int64_t>& afters
   options.seed = scenario.seed;
   options.faults_toml = o.script;
   std::string rtu_folder;
-  if (scenario.rtu) {
+  if (scenario.rtu || scenario.applied_motion_arm) {
     char pattern[] = "/tmp/gonio-rtu-XXXXXX";
     if (!::mkdtemp(pattern)) throw std::runtime_error("mkdtemp failed");
     rtu_folder = pattern;
-    options.base_rig = rtu_rig(rtu_folder);
+    options.base_rig = scenario.rtu ? rtu_rig(rtu_folder) : applied_motion_rig(rtu_folder);
   }
   {
     SimulatedRig rig(options);

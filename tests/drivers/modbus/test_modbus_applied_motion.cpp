@@ -330,3 +330,35 @@ TEST(AppliedMotionTwin, ExceptionCodesAndTheFiftyRegisterLimit) {
   ASSERT_FALSE(st.ok());
   EXPECT_EQ(st.error().native_code, 0x13) << st.error().describe();
 }
+
+// The MDX+ map (applied-motion-mdx): 32-bit alarm and status words, the encoder at 40011-12, AC,
+// DE, VE and DI further up; the same strategy and twin front end, another profile.
+TEST(AppliedMotionMdx, ConfigureHomeMoveOnTheMdxMap) {
+  const auto mdx = gonio::test::builtin("applied-motion-mdx");
+  AmRig rig(false, {}, mdx, mdx);
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  // VE at 40349-50, 32-bit high word first: 30000 counts/s at 10000 counts/rev = 3 rev/s = 720.
+  EXPECT_EQ(rig.twin_register(348), 0);
+  EXPECT_EQ(rig.twin_register(349), 720);
+  ASSERT_TRUE(rig.driver->home().ok());
+  EXPECT_TRUE(rig.settle().homed);
+  ASSERT_TRUE(rig.driver->move_to(-12.0 * kDeg).ok());
+  EXPECT_EQ(static_cast<std::int16_t>(rig.twin_register(351)), -12000);  // DI low word at 40352
+  const AxisState at = rig.settle();
+  EXPECT_TRUE(at.in_position);
+  EXPECT_NEAR(at.position, -12.0 * kDeg, 0.002 * kDeg);
+}
+
+// On the MDX+ map the 32-bit status word shows a wrong word order: its bits land in the high word,
+// where the profile names none.
+TEST(AppliedMotionMdx, AWrongWordOrderIsRefusedAtConnect) {
+  const auto mdx = gonio::test::builtin("applied-motion-mdx");
+  auto twin = mdx;
+  twin.word_order = gpr::WordOrder::low_first;
+  AmRig rig(false, {}, twin, mdx);
+  auto st = rig.driver->configure(settings());
+  ASSERT_FALSE(st.ok());
+  EXPECT_NE(st.error().message.find("word order (SCL PR) is likely not the profile's"), std::string::npos)
+      << st.error().message;
+  EXPECT_FALSE(rig.axis.state().enabled);  // nothing written
+}

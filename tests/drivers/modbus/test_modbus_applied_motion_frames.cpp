@@ -61,21 +61,22 @@ std::string hex(const Bytes& b) {
   return s;
 }
 
-void raw_115200(int fd) {
+void raw_at(int fd, speed_t speed) {
   termios tio{};
   ASSERT_EQ(::tcgetattr(fd, &tio), 0);
   ::cfmakeraw(&tio);
-  ::cfsetispeed(&tio, B115200);
-  ::cfsetospeed(&tio, B115200);
+  ::cfsetispeed(&tio, speed);
+  ::cfsetospeed(&tio, speed);
   tio.c_cflag &= ~static_cast<tcflag_t>(CSTOPB | PARENB);
   tio.c_cflag |= CS8 | CLOCAL | CREAD;
   ASSERT_EQ(::tcsetattr(fd, TCSANOW, &tio), 0);
 }
+void raw_115200(int fd) { raw_at(fd, B115200); }
 
 // Reads exactly `n` bytes (or what came within 2 s of wall time).
-Bytes read_bytes(int fd, std::size_t n) {
+Bytes read_bytes(int fd, std::size_t n, std::chrono::milliseconds wait = std::chrono::milliseconds(2000)) {
   Bytes out;
-  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(2);
+  const auto deadline = std::chrono::steady_clock::now() + wait;
   while (out.size() < n && std::chrono::steady_clock::now() < deadline) {
     pollfd p{fd, POLLIN, 0};
     if (::poll(&p, 1, 100) <= 0) continue;
@@ -86,9 +87,10 @@ Bytes read_bytes(int fd, std::size_t n) {
   return out;
 }
 
-Bytes transact(int fd, const Bytes& request, std::size_t reply_length) {
+Bytes transact(int fd, const Bytes& request, std::size_t reply_length,
+               std::chrono::milliseconds wait = std::chrono::milliseconds(2000)) {
   EXPECT_EQ(::write(fd, request.data(), request.size()), static_cast<ssize_t>(request.size()));
-  return read_bytes(fd, reply_length);
+  return read_bytes(fd, reply_length, wait);
 }
 
 sim::SimAxisConfig drive(int unit) {
@@ -191,4 +193,29 @@ TEST(AppliedMotionFrames, TheDriverSendsTheVendorFrames) {
   EXPECT_EQ(captured[0], kWriteDistance) << hex(captured[0]);
   EXPECT_EQ(captured[1], with_crc({0x0A, 0x06, 0x00, 0x7C, 0x00, 0x67})) << hex(captured[1]);  // FP to unit 10
   EXPECT_EQ(captured[2], kStop) << hex(captured[2]);
+}
+
+// The line time at the line's baud: at 9600 baud 8N1 the read-status exchange (8 + 7 bytes and two
+// 3.5-character gaps) takes at least 22 characters x 10 bits / 9600 = 23 ms, in rig time (the
+// clock runs at 1 here). A master at another baud is not heard at all, as on a real line.
+TEST(AppliedMotionFrames, TheTwinTakesTheLineTimeAtItsBaudAndIgnoresAnotherBaud) {
+  sim::VirtualClock clock(1.0);
+  sim::SimAxis unit1(drive(1), clock);
+  sim::ModbusServer server(clock);
+  sim::RtuLineSettings line;
+  line.baud = 9600;
+  const std::string path = server.add_rtu_line({&unit1}, line);
+  const int fd = ::open(path.c_str(), O_RDWR | O_NOCTTY);
+  ASSERT_GE(fd, 0) << path;
+  raw_at(fd, B9600);
+  const auto start = std::chrono::steady_clock::now();
+  const Bytes reply = transact(fd, kReadStatus, kReadStatusReply.size());
+  const auto took = std::chrono::steady_clock::now() - start;
+  EXPECT_EQ(reply.size(), kReadStatusReply.size()) << hex(reply);
+  EXPECT_GE(took, std::chrono::milliseconds(22));
+  raw_at(fd, B19200);
+  // Silence: no reply within 300 ms (the reply at 9600 baud would take 23 ms).
+  EXPECT_TRUE(transact(fd, kReadStatus, kReadStatusReply.size(), std::chrono::milliseconds(300)).empty());
+  EXPECT_EQ(server.stats().unheard, 1u);
+  ::close(fd);
 }

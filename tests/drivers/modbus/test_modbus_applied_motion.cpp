@@ -247,6 +247,45 @@ TEST_P(AppliedMotion, EmergencyStopFromAnotherThreadHoldsTheAxis) {
   EXPECT_TRUE(rig.settle().in_position);
 }
 
+// As ModbusEstop.StopDoesNotWaitForAPollWhoseReplyIsDropped, on the Applied Motion twin: a poll
+// whose request the drive swallows waits out its 2 s timeout; SK pre-empts it as the link's
+// urgent request and is confirmed long before (the bound proves what it did not wait for).
+TEST_P(AppliedMotion, EmergencyStopDoesNotWaitForAPollWhoseReplyIsLost) {
+  // Requests before the poll: configure 6 (40053, the poll block, AC, DE, VE, ME), move_to 3 (the
+  // poll block, DI, FP): the 10th, the first poll, is swallowed.
+  sim::Fault swallow;
+  swallow.kind = sim::FaultKind::modbus_timeout;
+  swallow.unit = 1;
+  swallow.after = 9;
+  AmRig rig(GetParam(), {swallow});
+  LinkOptions o;
+  o.response_timeout = std::chrono::milliseconds(2000);
+  o.max_retries = 0;
+  const std::string device = rig.link->name().substr(4);  // "rtu /dev/pts/N"
+  rig.driver.reset();
+  rig.link.reset();
+  rig.link = GetParam() ? *ModbusLink::rtu({device, 115200, 'N', 8, 1}, o) : *ModbusLink::tcp({"127.0.0.1", rig.port}, o);
+  AxisScale scale;
+  scale.steps_per_degree = 1000.0;
+  rig.driver = std::make_unique<ModbusAxis>(rig.link, 1, gonio::test::applied_motion(), scale);
+  ASSERT_TRUE(rig.driver->configure(settings()).ok());
+  ASSERT_TRUE(rig.driver->move_to(150.0 * kDeg).ok());
+  std::thread poller([&] { (void)rig.driver->poll(); });
+  // The poll's request has reached the drive and been swallowed (the script counts it).
+  const auto deadline = std::chrono::steady_clock::now() + std::chrono::seconds(5);
+  while (rig.script.fired()[0] == 0 && std::chrono::steady_clock::now() < deadline) std::this_thread::yield();
+  const bool swallowed = rig.script.fired()[0] == 1;
+  const auto start = std::chrono::steady_clock::now();
+  const Status st = rig.driver->emergency_stop();
+  const auto took = std::chrono::steady_clock::now() - start;
+  const bool moving = rig.axis.state().moving;
+  poller.join();
+  ASSERT_TRUE(swallowed) << "the poll never reached the drive";
+  ASSERT_TRUE(st.ok()) << st.error().describe();
+  EXPECT_LT(took, std::chrono::milliseconds(1000));
+  EXPECT_FALSE(moving);
+}
+
 TEST_P(AppliedMotion, GonioDefaultDriverIsRefusedBeforeAnyMotion) {
   AmRig rig(GetParam(), {}, gonio::test::applied_motion(), gonio::test::gonio_default());
   auto st = rig.driver->configure(settings());

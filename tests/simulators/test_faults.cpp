@@ -16,8 +16,10 @@
 #include "gonio/sim/axis_model.hpp"
 #include "gonio/sim/faults.hpp"
 #include "gonio/sim/modbus_server.hpp"
+#include "controller_profiles.hpp"
 
 using namespace gonio::sim;
+using namespace gonio::test::gonio_default_map;  // the map as docs/devices/gonio-default.md writes it
 
 namespace {
 
@@ -168,6 +170,18 @@ TEST(FaultScript, LoadNamesThePath) {
     EXPECT_NE(std::string(error.what()).find(path + ":3:"), std::string::npos) << error.what();
   }
   std::remove(path.c_str());
+}
+
+TEST(FaultScript, AxisAlarmNamesAProfileAlarm) {
+  const FaultScript script =
+      FaultScript::parse("[[fault]]\nkind = \"axis.alarm\"\nunit = 2\nalarm = \"over_current\"\n", "inline", 1);
+  ASSERT_EQ(script.faults().size(), 1u);
+  EXPECT_EQ(script.faults()[0].kind, FaultKind::axis_alarm);
+  EXPECT_EQ(script.faults()[0].alarm, "over_current");
+  std::string error = parse_error("[[fault]]\nkind = \"axis.alarm\"\n");
+  EXPECT_NE(error.find("axis.alarm needs the alarm it raises"), std::string::npos) << error;
+  error = parse_error("[[fault]]\nkind = \"axis.stall\"\nalarm = \"over_current\"\n");
+  EXPECT_NE(error.find("key alarm does not apply to axis.stall"), std::string::npos) << error;
 }
 
 TEST(FaultScript, AfterAndCountPerUnit) {

@@ -1,5 +1,6 @@
 // Rig file parser, validator and writer (docs/rig-file.md), on the one TOML reader.
 #include "gonio/protocol/rig.hpp"
+#include "instrument.hpp"
 
 #include <algorithm>
 #include <cctype>
@@ -46,9 +47,6 @@ const Names<WordOrder> kWordOrders = {{"high_first", WordOrder::high_first}, {"l
 const Names<ForbiddenKind> kForbiddenKinds = {{"detector_near_source", ForbiddenKind::detector_near_source},
                                               {"sample_grazing", ForbiddenKind::sample_grazing},
                                               {"arm_collision", ForbiddenKind::arm_collision}};
-const Names<DetectorTransport> kTransports = {{"serial", DetectorTransport::serial},
-                                              {"tcp", DetectorTransport::tcp},
-                                              {"usbtmc", DetectorTransport::usbtmc}};
 const Names<LitFrom> kLitFrom = {{"air", LitFrom::air}, {"glass", LitFrom::glass}};
 const Names<DetectorMode> kDetectorModes = {{"power", DetectorMode::power}, {"radiance", DetectorMode::radiance}};
 const Names<BtdfConvention> kConventions = {{"incident", BtdfConvention::incident},
@@ -62,8 +60,6 @@ const std::vector<std::string> kAxisKeys = {
     "profile",     "word_order",   "steps_per_degree", "speed",    "acceleration",   "soft_limits",
     "hard_limits", "home_position", "absolute_encoder", "backlash", "backlash_side", "in_position_window",
     "settle"};
-const std::vector<std::string> kInstrumentKeys = {"transport", "endpoint", "baud",         "identity",
-                                                  "ranges",    "gains",    "range_settle", "timeout"};
 
 template <typename Enum>
 const char* name_of(const Names<Enum>& choices, Enum value) {
@@ -223,69 +219,6 @@ ForbiddenZone read_forbidden(const TomlTable& table, const std::vector<AxisConfi
   return zone;
 }
 
-void check_link(const TomlTable& in, DetectorConfig& detector) {
-  switch (detector.transport) {
-    case DetectorTransport::tcp:
-      if (!valid_host_port(detector.endpoint))
-        in.fail("endpoint", in.name() + " endpoint \"" + detector.endpoint + "\" is not host:port",
-                "write it as \"127.0.0.1:5025\" (port 0 lets gonio-sim pick a free port)");
-      if (in.has("baud")) in.fail("baud", "baud applies to a serial " + in.name() + " only", "remove baud");
-      break;
-    case DetectorTransport::serial:
-      if (detector.endpoint.empty())
-        in.fail("endpoint", "empty " + in.name() + " device path", "give the serial device, e.g. \"/dev/ttyUSB0\"");
-      detector.baud = static_cast<int>(
-          in.integer("baud", Required("a serial instrument needs baud, e.g. baud = 115200"), kBaudRange));
-      break;
-    case DetectorTransport::usbtmc: {
-      // VID:PID[:serial], VID and PID four hex digits.
-      const std::string& endpoint = detector.endpoint;
-      auto is_hex4 = [](std::string_view text) {
-        return text.size() == 4 && std::all_of(text.begin(), text.end(), [](char c) {
-                 return std::isxdigit(static_cast<unsigned char>(c)) != 0;
-               });
-      };
-      const bool ok = endpoint.size() >= 9 && is_hex4(std::string_view(endpoint).substr(0, 4)) &&
-                      endpoint[4] == ':' && is_hex4(std::string_view(endpoint).substr(5, 4)) &&
-                      (endpoint.size() == 9 || (endpoint[9] == ':' && endpoint.size() > 10));
-      if (!ok)
-        in.fail("endpoint", "usbtmc endpoint \"" + endpoint + "\" is not VID:PID[:serial]",
-                "write it as \"1313:8078\" or \"1313:8078:SERIAL\" (hex VID and PID)");
-      if (in.has("baud")) in.fail("baud", "baud applies to a serial " + in.name() + " only", "remove baud");
-      break;
-    }
-  }
-}
-
-DetectorConfig read_instrument(const TomlTable& in) {
-  DetectorConfig detector;
-  detector.transport = in.choice("transport", kTransports, Required("transport = \"serial\", \"tcp\" or \"usbtmc\""));
-  detector.endpoint =
-      in.string("endpoint", Required("give where the detector is: host:port, a device path or VID:PID"));
-  check_link(in, detector);
-  detector.identity = in.string("identity", std::string());
-  const auto ranges = in.numbers("ranges", Count{}, Range::positive("amperes"));
-  if (!ranges) in.missing("ranges", "list the full scale of every range in amperes, most sensitive first");
-  for (std::size_t i = 1; i < ranges->size(); ++i)
-    if (!((*ranges)[i] > (*ranges)[i - 1]))
-      in.fail_at(in.place("ranges", i), "ranges are not increasing at range " + std::to_string(i),
-                 "list the full scales from the most sensitive range up");
-  detector.ranges = *ranges;
-  if (const auto gains = in.numbers("gains", Count{}, Range::positive())) {
-    if (gains->size() != ranges->size())
-      in.fail("gains",
-              "gains has " + std::to_string(gains->size()) + " elements but ranges has " +
-                  std::to_string(ranges->size()),
-              "give one calibrated gain per range");
-    detector.gains = *gains;
-  } else {
-    detector.gains.assign(ranges->size(), 1.0);
-  }
-  detector.range_settle = in.number("range_settle", 0.05, Range::non_negative("seconds"));
-  detector.timeout = in.number("timeout", 2.0, Range::positive("seconds"));
-  return detector;
-}
-
 // Endpoint identity for the checks across tables: two spellings of one link compare equal.
 std::string same_link(AxisDriver driver, const std::string& endpoint) { return normalised_endpoint(driver, endpoint); }
 std::string same_tcp(const std::string& endpoint) { return normalised_endpoint(AxisDriver::modbus_tcp, endpoint); }
@@ -355,8 +288,8 @@ Rig read_rig(const TomlTable& root) {
 
   {
     const TomlTable in =
-        root.table("detector", kInstrumentKeys, Required("add [detector] with transport, endpoint and ranges"));
-    rig.detector = read_instrument(in);
+        root.table("detector", detail::kInstrumentKeys, Required("add [detector] with transport, endpoint and ranges"));
+    rig.detector = detail::read_instrument(in);
     if (rig.detector.transport == DetectorTransport::tcp && split_host_port(rig.detector.endpoint).port != 0) {
       const std::string detector_at = same_tcp(rig.detector.endpoint);
       for (const auto& axis : rig.axes)
@@ -368,15 +301,19 @@ Rig read_rig(const TomlTable& root) {
     }
   }
 
-  std::vector<std::string> monitor_keys = kInstrumentKeys;
+  std::vector<std::string> monitor_keys = detail::kInstrumentKeys;
   monitor_keys.push_back("ratio");
   if (const auto in = root.table("monitor", monitor_keys)) {
     MonitorConfig monitor;
-    monitor.instrument = read_instrument(*in);
+    monitor.instrument = detail::read_instrument(*in);
+    // Monitor units per detector unit: the conversion between two units lives in it.
+    const std::string per = std::string("(monitor ") + to_string(monitor.instrument.unit) + " per detector " +
+                            to_string(rig.detector.unit) + ")";
     monitor.ratio = in->number(
         "ratio",
-        Required("give the monitor's reading per ampere of direct beam at the detector (calibrated without sample)"),
-        Range::positive("(monitor amperes per detector ampere)"));
+        Required("give the monitor's reading per " + std::string(to_string(rig.detector.unit)) +
+                 " of direct beam at the detector (calibrated without sample)"),
+        Range::positive(per));
     const DetectorConfig& a = rig.detector;
     const DetectorConfig& b = monitor.instrument;
     const bool tcp = b.transport == DetectorTransport::tcp;
@@ -488,19 +425,6 @@ nlohmann::ordered_json axis_json(const AxisConfig& axis) {
   return j;
 }
 
-nlohmann::ordered_json instrument_json(const DetectorConfig& instrument) {
-  nlohmann::ordered_json j;
-  j["transport"] = to_string(instrument.transport);
-  j["endpoint"] = instrument.endpoint;
-  if (instrument.transport == DetectorTransport::serial) j["baud"] = instrument.baud;
-  j["identity"] = instrument.identity;
-  j["ranges"] = instrument.ranges;
-  j["gains"] = instrument.gains;
-  j["range_settle"] = instrument.range_settle;
-  j["timeout"] = instrument.timeout;
-  return j;
-}
-
 nlohmann::ordered_json rig_json(const Rig& rig) {
   nlohmann::ordered_json j;
   j["rig"] = {{"name", rig.name}, {"kinematics", to_string(rig.kinematics)}};
@@ -522,10 +446,10 @@ nlohmann::ordered_json rig_json(const Rig& rig) {
     }
     j["forbidden"].push_back(z);
   }
-  const nlohmann::ordered_json detector = instrument_json(rig.detector);
+  const nlohmann::ordered_json detector = detail::instrument_json(rig.detector);
   j["detector"] = detector;
   if (rig.monitor) {
-    nlohmann::ordered_json monitor = instrument_json(rig.monitor->instrument);
+    nlohmann::ordered_json monitor = detail::instrument_json(rig.monitor->instrument);
     monitor["ratio"] = rig.monitor->ratio;
     j["monitor"] = monitor;
   }
@@ -651,7 +575,7 @@ const char* to_string(AxisDriver value) { return name_of(kDrivers, value); }
 const char* to_string(BacklashSide value) { return name_of(kBacklashSides, value); }
 const char* to_string(WordOrder value) { return name_of(kWordOrders, value); }
 const char* to_string(ForbiddenKind value) { return name_of(kForbiddenKinds, value); }
-const char* to_string(DetectorTransport value) { return name_of(kTransports, value); }
+const char* to_string(DetectorTransport value) { return name_of(detail::kTransports, value); }
 const char* to_string(LitFrom value) { return name_of(kLitFrom, value); }
 const char* to_string(DetectorMode value) { return name_of(kDetectorModes, value); }
 const char* to_string(BtdfConvention value) { return name_of(kConventions, value); }

@@ -6,3 +6,6 @@ gonio_test(protocol_test_messages SOURCES test_messages.cpp LIBS gonio_protocol)
 target_compile_definitions(protocol_test_messages PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
 # The one TOML table reader under the rig, plan and fault-script parsers.
 gonio_test(protocol_test_toml_reader SOURCES test_toml_reader.cpp LIBS gonio_protocol)
+# Meter profiles (profiles/meters/, compiled in) and the [detector] keys that take their defaults.
+gonio_test(protocol_test_meter_profile SOURCES test_meter_profile.cpp LIBS gonio_protocol)
+target_compile_definitions(protocol_test_meter_profile PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")

@@ -14,6 +14,7 @@
 
 #include <nlohmann/json_fwd.hpp>
 
+#include "gonio/protocol/meter_profile.hpp"
 #include "gonio/protocol/toml_reader.hpp"
 
 namespace gonio::protocol {
@@ -79,26 +80,35 @@ struct ForbiddenZone {
   bool operator==(const ForbiddenZone&) const = default;
 };
 
+// [detector] and [monitor]: an instrument, its model (profiles/meters/<model>.toml, read by
+// meter_profile.hpp) and its link. Keys a model does not use are refused; defaults come from the
+// model's profile.
 struct DetectorConfig {
+  std::string model = kDefaultMeterModel;  // a meter profile's name
   DetectorTransport transport = DetectorTransport::tcp;
   std::string endpoint;  // serial: device path; tcp: "host:port" (port 0: gonio-sim picks);
                          // usbtmc: "VID:PID[:serial]" (hex)
   int baud = 0;          // serial only
-  std::string identity;  // *IDN? must start with this
-  std::vector<double> ranges;  // full scale of each range, amperes, increasing
+  LineTerminator terminator = LineTerminator::lf;  // serial and tcp: the meter's line terminator
+  SignalUnit unit = SignalUnit::ampere;  // of readings, ranges and darks (default: the model's)
+  std::string identity;  // *IDN? must start with this (default: the model's)
+  std::vector<double> ranges;  // full scale of each range, in `unit`, increasing (default: the model's)
   std::vector<double> gains;   // calibrated gain of each range (same length as ranges)
-  double range_settle = 0.05;  // seconds after every range change
+  double range_settle = 0.05;  // seconds after every range change (default: the model's)
   double timeout = 2.0;        // seconds per query
+  int line_frequency = 0;      // Hz, 50 | 60: keithley models only (NPLC); 0 elsewhere
+  double average_sample_time = 0.0;  // seconds a sample, thorlabs only (SENS:AVER:COUN); 0 elsewhere
   bool operator==(const DetectorConfig&) const = default;
 };
 
-// [monitor] (optional): the beam monitor, a second photodiode amplifier behind a beam splitter in
-// front of the source. It is how the incident-beam reference is measured with the sample mounted:
-// reference (amperes at the arm detector, direct beam, no sample) = monitor net reading / ratio.
-// The ratio is calibrated once with the sample removed (docs/rig-file.md).
+// [monitor] (optional): the beam monitor, a second meter behind a beam splitter in front of the
+// source. It is how the incident-beam reference is measured with the sample mounted: reference
+// (in the arm detector's unit, direct beam, no sample) = monitor net reading / ratio. The ratio is
+// calibrated once with the sample removed (docs/rig-file.md); it carries the conversion when the
+// two instruments read in different units (a watt meter monitoring for a picoammeter: W per A).
 struct MonitorConfig {
   DetectorConfig instrument;  // the same keys as [detector]
-  double ratio = 1.0;         // monitor amperes per ampere of the direct beam at the arm detector
+  double ratio = 1.0;         // monitor units per detector unit of the direct beam at the arm detector
   bool operator==(const MonitorConfig&) const = default;
 };
 

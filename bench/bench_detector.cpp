@@ -80,7 +80,7 @@ void BM_Tcp(benchmark::State& state) {
   gonio::sim::DetectorTcpServer server(rig.sim);
   const int port = server.start("127.0.0.1", 0);
   read_loop(state, std::make_unique<gonio::drivers::TcpTransport>(
-                       gonio::drivers::TcpTransportOptions{"127.0.0.1", port, 1.0, '\n'}));
+                       gonio::drivers::TcpTransportOptions{"127.0.0.1", port, 1.0, "\n"}));
 }
 
 void BM_Pty(benchmark::State& state) {

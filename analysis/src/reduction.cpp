@@ -103,8 +103,10 @@ Corrections corrections(const RigOptics& o, Medium lit_from, Lobe lobe) {
 
 double reading_sigma(double signal, double dark, double gain, const NoiseModel& n, bool with_flicker) {
   double v = sq(n.read_noise);
-  // Shot noise of the photocurrent |S|/G in a bandwidth 1/(2t), scaled back to reading units.
-  if (n.integration_time > 0) v += gain * kElementaryCharge * std::abs(signal) / n.integration_time;
+  // Shot noise of the photocurrent |S|/G in a bandwidth 1/(2t), scaled back to reading units; a
+  // reading in watts or volts is no photocurrent, and q would give it a meaningless term.
+  if (n.integration_time > 0 && n.unit == SignalUnit::ampere)
+    v += gain * kElementaryCharge * std::abs(signal) / n.integration_time;
   if (with_flicker) v += sq(n.relative * (signal - dark));
   return std::sqrt(v);
 }

@@ -53,7 +53,11 @@ gd::Status PointAcquisition::prepare(std::int64_t run_id) {
     if (activity_) activity_(Activity::connecting);
     if (auto st = hardware_.connect(); !st) return st;
     connected_ = true;
-    if (note_) note_(run_id, "connected to every device the rig file names");
+    // The instruments' identities (a power meter's sensor head too) go on the run's record.
+    if (note_) {
+      const std::string found = hardware_.instruments();
+      note_(run_id, "connected to every device the rig file names" + (found.empty() ? "" : ": " + found));
+    }
   }
   if (!homed_) {
     if (activity_) activity_(Activity::homing);

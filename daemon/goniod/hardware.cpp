@@ -4,6 +4,7 @@
 #include <chrono>
 #include <thread>
 
+#include "gonio/drivers/meters.hpp"
 #include "gonio/drivers/scpi_detector.hpp"
 #include "gonio/drivers/serial_transport.hpp"
 #include "gonio/drivers/tcp_transport.hpp"
@@ -29,12 +30,15 @@ std::unique_ptr<gd::LineTransport> make_transport(const gp::DetectorConfig& c) {
   switch (c.transport) {
     case gp::DetectorTransport::tcp: {
       auto options = gd::parse_tcp_endpoint(c.endpoint);
-      return std::make_unique<gd::TcpTransport>(options ? *options : gd::TcpTransportOptions{});
+      gd::TcpTransportOptions o = options ? *options : gd::TcpTransportOptions{};
+      o.terminator = gp::terminator_bytes(c.terminator);
+      return std::make_unique<gd::TcpTransport>(o);
     }
     case gp::DetectorTransport::serial: {
       auto options = gd::parse_serial_endpoint(c.endpoint);
       gd::SerialTransportOptions o = options ? *options : gd::SerialTransportOptions{};
       if (c.baud > 0) o.baud = c.baud;
+      o.terminator = gp::terminator_bytes(c.terminator);
       return std::make_unique<gd::SerialTransport>(o);
     }
     case gp::DetectorTransport::usbtmc: {
@@ -45,6 +49,16 @@ std::unique_ptr<gd::LineTransport> make_transport(const gp::DetectorConfig& c) {
   return nullptr;
 }
 
+gd::MeterDialect dialect_of(gp::MeterDialect dialect) {
+  switch (dialect) {
+    case gp::MeterDialect::gonio_scpi: return gd::MeterDialect::gonio_scpi;
+    case gp::MeterDialect::keithley_picoammeter: return gd::MeterDialect::keithley_picoammeter;
+    case gp::MeterDialect::thorlabs_power_meter: return gd::MeterDialect::thorlabs_power_meter;
+    case gp::MeterDialect::srs_lockin: return gd::MeterDialect::srs_lockin;
+  }
+  return gd::MeterDialect::gonio_scpi;
+}
+
 }  // namespace
 
 gd::ScpiDetectorOptions detector_options(const gp::DetectorConfig& c, double time_scale) {
@@ -52,14 +66,54 @@ gd::ScpiDetectorOptions detector_options(const gp::DetectorConfig& c, double tim
   options.identity_prefix = c.identity;
   options.range_settle = c.range_settle / time_scale;
   options.timeout = c.timeout;  // a wall-clock deadline: a faster clock only answers sooner
+  options.unit = gp::to_string(c.unit);
   return options;
 }
 
-namespace {
-std::unique_ptr<gd::Detector> make_detector(const gp::DetectorConfig& c, double time_scale) {
-  return std::make_unique<gd::ScpiDetector>(make_transport(c), detector_options(c, time_scale));
+gd::MeterModel meter_model(const gp::MeterProfile& profile) {
+  gd::MeterModel model;
+  model.name = profile.name;
+  model.dialect = dialect_of(profile.dialect);
+  model.description = profile.description;
+  model.unit = gp::to_string(profile.units.front());
+  model.identity = profile.identity;
+  model.models = profile.models;
+  model.overflow = profile.overflow;
+  model.zero_tolerance = profile.zero_tolerance;
+  model.commands = profile.commands;
+  model.nplc_min = profile.nplc_min;
+  model.nplc_max_50hz = profile.nplc_max_50hz;
+  model.nplc_max_60hz = profile.nplc_max_60hz;
+  model.average_max_count = profile.average_max_count;
+  for (const gp::UsbProduct& product : profile.usb_products) model.usb_products.emplace_back(product.product_id, product.name);
+  return model;
 }
-}  // namespace
+
+gd::MeterOptions meter_options(const gp::DetectorConfig& c, const gp::Rig& rig, double time_scale,
+                               const std::string& table) {
+  gd::MeterOptions options;
+  options.table = table;
+  options.identity_prefix = c.identity;
+  for (const std::string& name : gp::meter_profile_names())
+    if (name != c.model) options.other_models.emplace_back(name, gp::find_meter_profile(name)->identity);
+  options.ranges = c.ranges;
+  options.range_settle = c.range_settle / time_scale;  // rig seconds: the driver waits wall seconds
+  options.timeout = c.timeout;
+  options.line_frequency = c.line_frequency;
+  options.wavelength = rig.sample.wavelength;
+  options.average_sample_time = c.average_sample_time;
+  if (c.transport == gp::DetectorTransport::usbtmc) {
+    if (auto usb = gd::parse_usbtmc_endpoint(c.endpoint)) options.usb_product_id = usb->product_id;
+  }
+  return options;
+}
+
+std::unique_ptr<gd::Detector> make_detector(const gp::DetectorConfig& c, const gp::Rig& rig, double time_scale,
+                                            const std::string& table) {
+  const gp::MeterProfile* profile = gp::find_meter_profile(c.model);
+  if (profile == nullptr) return nullptr;  // parse_rig refused an unknown model
+  return gd::make_meter(meter_model(*profile), make_transport(c), meter_options(c, rig, time_scale, table));
+}
 
 Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig_(rig) {
   gm::LinkOptions options;
@@ -92,8 +146,8 @@ Hardware::Hardware(const gp::Rig& rig, gd::LogSink log, double time_scale) : rig
     axes_.push_back(links_[index] ? std::make_unique<gm::ModbusAxis>(links_[index], axis.unit, profile)
                                   : nullptr);
   }
-  detector_ = make_detector(rig.detector, time_scale);
-  if (rig.monitor) monitor_ = make_detector(rig.monitor->instrument, time_scale);
+  detector_ = make_detector(rig.detector, rig, time_scale, "[detector]");
+  if (rig.monitor) monitor_ = make_detector(rig.monitor->instrument, rig, time_scale, "[monitor]");
 }
 
 Status Hardware::connect() {
@@ -123,6 +177,7 @@ Status Hardware::connect() {
     if (!info && info.error().kind == gd::ErrorKind::disconnected) info = d.configure();
     return info;
   };
+  if (!detector_) return config_error("detector: no driver for model " + rig_.detector.model);
   if (auto info = configure(*detector_); !info) {
     gd::DeviceError e = info.error();
     e.message = "detector: " + e.message + " (check the detector's cable, power and the rig file's [detector])";
@@ -131,12 +186,16 @@ Status Hardware::connect() {
     return config_error("detector reports " + std::to_string(info->full_scale.size()) +
                         " ranges but the rig file lists " + std::to_string(rig_.detector.ranges.size()) +
                         ": correct [detector] ranges and gains");
+  } else {
+    detector_info_ = *info;
   }
   if (monitor_) {
     if (auto info = configure(*monitor_); !info) {
       gd::DeviceError e = info.error();
       e.message = "beam monitor: " + e.message + " (check the rig file's [monitor])";
       return e;
+    } else {
+      monitor_info_ = *info;
     }
   }
   return gd::ok_status();
@@ -239,6 +298,22 @@ EstopReport Hardware::emergency_stop() {
 void Hardware::release_emergency_stop() {
   for (auto& axis : axes_)
     if (axis) axis->release_emergency_stop();
+}
+
+namespace {
+std::string describe_instrument(const char* what, const gd::DetectorInfo& info) {
+  std::string out = std::string(what) + " " + info.identity;
+  if (!info.sensor.empty()) out += ", sensor " + info.sensor;
+  if (!info.notes.empty()) out += " (" + info.notes + ")";
+  return out;
+}
+}  // namespace
+
+std::string Hardware::instruments() const {
+  std::string out;
+  if (detector_info_) out += describe_instrument("detector", *detector_info_);
+  if (monitor_info_) out += (out.empty() ? "" : "; ") + describe_instrument("monitor", *monitor_info_);
+  return out;
 }
 
 std::string Hardware::describe_axis(size_t k) const {

@@ -6,6 +6,7 @@
 #include <cstdint>
 #include <functional>
 #include <memory>
+#include <optional>
 #include <string>
 #include <vector>
 
@@ -13,7 +14,9 @@
 #include "gonio/drivers/detector.hpp"
 #include "gonio/drivers/modbus_axis.hpp"
 #include "gonio/drivers/modbus_log.hpp"
+#include "gonio/drivers/meters.hpp"
 #include "gonio/drivers/scpi_detector.hpp"
+#include "gonio/protocol/meter_profile.hpp"
 #include "gonio/protocol/rig.hpp"
 
 namespace gonio::goniod {
@@ -23,6 +26,17 @@ using drivers::Status;
 // The detector driver's options from the rig file. The driver waits in wall seconds; the rig
 // file's settle time is rig seconds, time_scale of them to a wall second.
 drivers::ScpiDetectorOptions detector_options(const protocol::DetectorConfig& c, double time_scale);
+
+// A meter profile (profiles/meters/<model>.toml) as the drivers take it, and one instrument's
+// settings from its rig table ("[detector]" or "[monitor]") and the rest of the rig (the [sample]
+// wavelength). The range settle is rig seconds, time_scale of them to a wall second.
+drivers::MeterModel meter_model(const protocol::MeterProfile& profile);
+drivers::MeterOptions meter_options(const protocol::DetectorConfig& c, const protocol::Rig& rig, double time_scale,
+                                    const std::string& table);
+// The instrument's driver: its model's dialect over its transport (nullptr for an unknown model,
+// which parse_rig refuses).
+std::unique_ptr<drivers::Detector> make_detector(const protocol::DetectorConfig& c, const protocol::Rig& rig,
+                                                 double time_scale, const std::string& table);
 
 // What one emergency stop did, axis by axis.
 struct AxisStopResult {
@@ -47,6 +61,9 @@ class Hardware {
   // Connects every device, configures the axes (speed, acceleration, window, limits, backlash)
   // and checks each identity against the rig file. The error names the device and what to do.
   Status connect();
+  // What the last connect found of the instruments: "detector <*IDN?>, sensor <SYST:SENS:IDN?>
+  // (<notes>); monitor ..." ("" before a connect). goniod records it with the run.
+  std::string instruments() const;
 
   // Homes every axis without an absolute encoder (all at once) and waits until homed.
   Status home_all(double timeout_seconds, const std::function<bool()>& cancelled);
@@ -80,6 +97,7 @@ class Hardware {
   std::vector<std::size_t> axis_link_;
   std::unique_ptr<drivers::Detector> detector_;
   std::unique_ptr<drivers::Detector> monitor_;
+  std::optional<drivers::DetectorInfo> detector_info_, monitor_info_;
 };
 
 }  // namespace gonio::goniod

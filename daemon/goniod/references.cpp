@@ -13,6 +13,15 @@ namespace ga = gonio::analysis;
 namespace gd = gonio::drivers;
 using nlohmann::json;
 
+ga::SignalUnit unit_of(protocol::SignalUnit unit) {
+  switch (unit) {
+    case protocol::SignalUnit::ampere: return ga::SignalUnit::ampere;
+    case protocol::SignalUnit::watt: return ga::SignalUnit::watt;
+    case protocol::SignalUnit::volt: return ga::SignalUnit::volt;
+  }
+  return ga::SignalUnit::ampere;
+}
+
 gd::DeviceError error_of(gd::ErrorKind kind, const std::string& message) {
   gd::DeviceError e;
   e.kind = kind;
@@ -44,6 +53,7 @@ bool References::due_after_next(const daemon::Plan& plan) const {
 
 ga::NoiseModel References::noise(const daemon::Plan& plan) const {
   ga::NoiseModel noise;
+  noise.unit = unit_of(rig_.detector.unit);  // readings in the arm detector's unit ([detector] unit)
   noise.read_noise = current_.dark_spread;
   noise.integration_time = plan.integration;
   return noise;
@@ -60,7 +70,7 @@ gd::Status References::measure(std::int64_t run_id, const daemon::Plan& plan) {
   const int repeats = plan.reference_repeats();
   int range = 0;
   // Darks on the most sensitive range: a coarse range quantises the dark current to zero. The
-  // dark is kept in amperes and scaled by each reading's range gain.
+  // dark is kept in the detector's unit and scaled by each reading's range gain.
   if (auto st = hardware_.detector().set_range(0); !st) return st;
   auto dark = acquisition_.read(hardware_.detector(), repeats, true, rig_.detector, range);
   if (!dark) return dark.error();
@@ -107,7 +117,10 @@ gd::Status References::measure(std::int64_t run_id, const daemon::Plan& plan) {
   rr.range = mrange;
   rr.gain = ref.gain;
   rr.repeats = static_cast<int>(ref.repeats);
-  rr.relative_sigma = ga::reference_relative_sigma(ref, noise(plan));
+  // The reference is the monitor's reading (in its own unit, whatever the ratio converts it to).
+  ga::NoiseModel monitor_noise = noise(plan);
+  monitor_noise.unit = unit_of(rig_.monitor->instrument.unit);
+  rr.relative_sigma = ga::reference_relative_sigma(ref, monitor_noise);
   current_.reference_id = store_.add_reference(rr);
   current_.reference = ref;
   measured_since_ = 0;

@@ -20,7 +20,7 @@ class References {
   // The references in force.
   struct Current {
     std::int64_t dark_id = 0, reference_id = 0;
-    double dark = 0, dark_spread = 0;  // amperes on the gain-1 scale (scaled by each reading's gain)
+    double dark = 0, dark_spread = 0;  // detector units on the gain-1 scale (scaled by each reading's gain)
     int dark_repeats = 1;
     analysis::Reading reference;
   };

@@ -3,6 +3,7 @@
 #include <nlohmann/json.hpp>
 
 #include <algorithm>
+#include <cmath>
 
 #include "events.hpp"
 #include "gonio/analysis/geometry.hpp"
@@ -74,9 +75,16 @@ RunEnd RunExecution::execute(const daemon::RunRecord& run, const daemon::Plan& p
     // range change's settle time).
     for (gd::Detector* d : {&hardware_.detector(), hardware_.monitor()}) {
       if (!d) continue;
-      gd::Status st = d->set_integration(plan.integration);
+      const gd::Result<double> applied = d->set_integration(plan.integration);
+      gd::Status st = applied ? gd::ok_status() : gd::Status(applied.error());
       if (st) st = d->set_auto_range(true);
       if (!st) return suspended(st.error(), "detector: " + st.error().describe());
+      // A meter with integration steps or limits (NPLC, averaging counts) says what it applies.
+      if (std::abs(*applied - plan.integration) > 1e-3 * plan.integration)
+        events_.append(run_id, "device",
+                       std::string(d == &hardware_.detector() ? "detector" : "monitor") + " integrates " +
+                           std::to_string(*applied) + " s; the plan asks " + std::to_string(plan.integration) + " s",
+                       json{{"integration", *applied}, {"plan_integration", plan.integration}}.dump());
     }
     if (auto st = references_.measure(run_id, plan); !st) return suspended(st.error(), st.error().describe());
 

@@ -1,5 +1,6 @@
 #include "gonio/sim/faults.hpp"
 
+#include <algorithm>
 #include <stdexcept>
 #include <utility>
 
@@ -23,6 +24,8 @@ constexpr KindName kind_names[] = {
     {FaultKind::detector_garble, "detector.garble"},
     {FaultKind::detector_truncate, "detector.truncate"},
     {FaultKind::detector_saturate, "detector.saturate"},
+    {FaultKind::detector_zero_lost, "detector.zero_lost"},
+    {FaultKind::detector_power_cycle, "detector.power_cycle"},
     {FaultKind::source_drift, "source.drift"},
 };
 
@@ -65,13 +68,17 @@ Fault parse_fault(const protocol::TomlTable& in) {
   Fault fault;
   fault.kind = in.choice("kind", kinds, protocol::Required("give the fault's kind, one of " + all_kind_names()));
   // Keys of one kind only: refused on another, where they would be silently meaningless.
-  const std::pair<const char*, FaultKind> kind_keys[] = {{"code", FaultKind::modbus_exception},
-                                                         {"duration", FaultKind::detector_disconnect},
-                                                         {"rate", FaultKind::source_drift}};
+  const std::pair<const char*, std::vector<FaultKind>> kind_keys[] = {
+      {"code", {FaultKind::modbus_exception}},
+      {"duration", {FaultKind::detector_disconnect, FaultKind::detector_power_cycle}},
+      {"rate", {FaultKind::source_drift}}};
   for (const auto& [key, wanted] : kind_keys)
-    if (in.has(key) && fault.kind != wanted)
+    if (in.has(key) && std::find(wanted.begin(), wanted.end(), fault.kind) == wanted.end()) {
+      std::string owners;
+      for (FaultKind k : wanted) owners += (owners.empty() ? "" : " and ") + std::string(to_string(k));
       in.fail(key, std::string("key ") + key + " does not apply to " + to_string(fault.kind),
-              std::string("only to ") + to_string(wanted) + "; remove it");
+              "only to " + owners + "; remove it");
+    }
   if (const auto unit = in.integer("unit", protocol::IntRange{0, 247})) fault.unit = static_cast<int>(*unit);
   const bool has_after = in.has("after"), has_count = in.has("count");
   fault.after = in.integer("after", fault.after, protocol::IntRange{0, kMaxEvent});
@@ -112,6 +119,8 @@ FaultSite site_of(FaultKind kind) {
     case FaultKind::detector_garble:
     case FaultKind::detector_truncate:
     case FaultKind::detector_saturate:
+    case FaultKind::detector_zero_lost:
+    case FaultKind::detector_power_cycle:
       return FaultSite::detector;
     case FaultKind::source_drift:
       return FaultSite::source;

@@ -35,21 +35,6 @@ SimAxisConfig axis_config(const protocol::AxisConfig& axis, const SimulatorConfi
   return config;
 }
 
-SimDetectorConfig instrument_config(const protocol::DetectorConfig& detector,
-                                    const SimulatorConfig& sim, const char* serial) {
-  SimDetectorConfig config;
-  const std::string identity = detector.identity.empty() ? "GONIO,PD-300" : detector.identity;
-  config.identity = identity + "," + serial + ",0.1";
-  config.full_scale = detector.ranges;
-  config.gains = detector.gains;
-  config.range_settle = detector.range_settle;
-  config.dark_current = sim.dark_current;
-  config.read_noise = sim.read_noise;
-  config.relative_noise = sim.relative_noise;
-  config.shot_noise = sim.shot_noise;
-  return config;
-}
-
 // A serial endpoint the simulator may own as a symlink to its pty: absent or already a symlink,
 // in a folder that exists. A real device node is left alone.
 bool can_link(const std::string& path) {
@@ -63,6 +48,59 @@ bool can_link(const std::string& path) {
 }
 
 }  // namespace
+
+// The instrument's twin from its rig table and its model's profile (the one the driver reads):
+// identity (the profile's real *IDN? with this twin's serial), ranges, terminator, the model's
+// limits. [simulator] gives the input's noise, in the instrument's unit.
+SimDetectorConfig twin_config(const protocol::DetectorConfig& detector, const protocol::Rig& rig,
+                              const SimulatorConfig& sim, const std::string& serial) {
+  const protocol::MeterProfile* profile = protocol::find_meter_profile(detector.model);
+  if (profile == nullptr) throw std::invalid_argument("no meter profile named " + detector.model);
+  SimDetectorConfig config;
+  switch (profile->dialect) {
+    case protocol::MeterDialect::gonio_scpi: {
+      config.dialect = SimDialect::gonio_scpi;
+      const std::string identity = detector.identity.empty() ? "GONIO,PD-300" : detector.identity;
+      config.identity = identity + "," + serial + ",0.1";
+      break;
+    }
+    case protocol::MeterDialect::keithley_picoammeter:
+    case protocol::MeterDialect::thorlabs_power_meter: {
+      config.dialect = profile->dialect == protocol::MeterDialect::keithley_picoammeter ? SimDialect::keithley
+                                                                                         : SimDialect::thorlabs;
+      // "MAKER,MODEL,SERIAL,FIRMWARE": the real unit's reply with the twin's serial number.
+      std::string idn = profile->idn;
+      const auto first = idn.find(',');
+      const auto second = first == std::string::npos ? first : idn.find(',', first + 1);
+      const auto third = second == std::string::npos ? second : idn.find(',', second + 1);
+      if (third != std::string::npos) idn.replace(second + 1, third - second - 1, serial);
+      config.identity = idn;
+      break;
+    }
+    case protocol::MeterDialect::srs_lockin:
+      throw std::invalid_argument("gonio-sim has no twin of the " + detector.model + " yet");
+  }
+  config.full_scale = detector.ranges;
+  config.gains = detector.gains;
+  config.range_settle = detector.range_settle;
+  config.dark_current = sim.dark_current;
+  config.read_noise = sim.read_noise;
+  config.relative_noise = sim.relative_noise;
+  config.shot_noise = sim.shot_noise;
+  config.shot_noise_amperes = detector.unit == protocol::SignalUnit::ampere;
+  config.terminator = protocol::terminator_bytes(detector.terminator);
+  if (detector.line_frequency > 0) config.line_frequency = detector.line_frequency;
+  config.nplc_min = profile->nplc_min > 0 ? profile->nplc_min : config.nplc_min;
+  config.nplc_max_50hz = profile->nplc_max_50hz > 0 ? profile->nplc_max_50hz : config.nplc_max_50hz;
+  config.nplc_max_60hz = profile->nplc_max_60hz > 0 ? profile->nplc_max_60hz : config.nplc_max_60hz;
+  if (profile->overflow) config.overflow = *profile->overflow;
+  config.voltage_source = profile->has_command("source_off");
+  config.sensor_identity = profile->sensor_idn;
+  if (detector.average_sample_time > 0) config.average_sample_time = detector.average_sample_time;
+  if (profile->average_max_count > 0) config.average_max_count = profile->average_max_count;
+  config.source_wavelength = rig.sample.wavelength * 1e9;
+  return config;
+}
 
 RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
     : rig_(std::move(rig)), options_(std::move(options)), clock_(options_.time_scale) {
@@ -129,14 +167,14 @@ RigSim::RigSim(protocol::Rig rig, RigSimOptions options)
         return config;
       }());
   detector_ = std::make_unique<SimDetector>(
-      instrument_config(rig_.detector, sim, "SIM0001"), clock_, faults_,
+      twin_config(rig_.detector, rig_, sim, "SIM0001"), clock_, faults_,
       [this] { return true_current(); }, nullptr, options_.seed * 7919 + 1);
   detector_io_ = start_instrument(*detector_, rig_.detector);
   served_.detector.endpoint = served_endpoint(rig_.detector, detector_io_);
   if (rig_.monitor) {
     const double ratio = rig_.monitor->ratio;
     monitor_ = std::make_unique<SimDetector>(
-        instrument_config(rig_.monitor->instrument, sim, "MON0001"), clock_, monitor_faults_,
+        twin_config(rig_.monitor->instrument, rig_, sim, "MON0001"), clock_, monitor_faults_,
         [this, ratio] { return ratio * optics_->source_power(clock_.now()); }, nullptr,
         options_.seed * 7919 + 2);
     monitor_io_ = start_instrument(*monitor_, rig_.monitor->instrument);

@@ -359,3 +359,26 @@ TEST(ReductionNames, ParseAndPrint) {
   EXPECT_EQ(ga::to_string(BtdfConvention::incident), "incident");
   EXPECT_EQ(ga::to_string(DetectorMode::power), "power");
 }
+
+TEST(ReductionUncertainty, ShotNoiseIsAPhotocurrentsOnly) {
+  // (R2)'s q |S| / (G t) is the shot noise of a current: in watts (a power meter) or volts (a
+  // lock-in) only the read noise and the flicker remain, and the BSDF, a ratio, is the same.
+  ga::NoiseModel amperes;
+  amperes.read_noise = 1e-12;
+  amperes.integration_time = 0.01;
+  amperes.relative = 0.001;
+  ga::NoiseModel watts = amperes;
+  watts.unit = ga::SignalUnit::watt;
+  const double signal = 2e-6, dark = 1e-9, gain = 1.0;
+  const double flicker = 0.001 * (signal - dark);
+  EXPECT_DOUBLE_EQ(ga::reading_sigma(signal, dark, gain, watts), std::sqrt(1e-24 + flicker * flicker));
+  EXPECT_DOUBLE_EQ(ga::reading_sigma(signal, dark, gain, amperes),
+                   std::sqrt(1e-24 + 1.602176634e-19 * signal / 0.01 + flicker * flicker));
+  auto in = base_input();
+  in.noise = amperes;
+  const auto in_amperes = reduce_ok(in);
+  in.noise = watts;
+  const auto in_watts = reduce_ok(in);
+  EXPECT_DOUBLE_EQ(in_watts.bsdf, in_amperes.bsdf);
+  EXPECT_LT(in_watts.u_bsdf, in_amperes.u_bsdf);  // the shot term is gone
+}

@@ -11,6 +11,8 @@
 
 #include <cerrno>
 #include <chrono>
+#include <condition_variable>
+#include <thread>
 #include <cstdio>
 #include <cstdlib>
 #include <cstring>
@@ -59,7 +61,16 @@ struct UsbtmcSimDevice::Impl {
   Counters counters;
   UMockdevTestbed* testbed = nullptr;
   UMockdevIoctlBase* handler = nullptr;
-  std::string node = "/dev/bus/usb/001/001";
+  std::atomic<int> devnum{1};  // the device address; a power cycle enumerates at the next one
+
+  // Re-enumeration after a power cycle, on a thread of its own (umockdev's handler thread must not
+  // wait for the testbed): leave the bus now, come back when the meter has booted.
+  std::thread enumerator;
+  std::mutex enumerator_mutex;
+  std::condition_variable enumerator_wake;
+  bool power_cycle_pending = false;
+  std::chrono::steady_clock::time_point power_cycle_until{};
+  bool stopping = false;
 
   // Handler-thread state (umockdev calls the handler from one thread; the mutex is for teardown).
   std::mutex mutex;
@@ -91,6 +102,88 @@ struct UsbtmcSimDevice::Impl {
 
   bool down() const { return std::chrono::steady_clock::now() < down_until; }
 
+  static std::string node_of(int number) {
+    char text[40];
+    std::snprintf(text, sizeof text, "/dev/bus/usb/001/%03d", number);
+    return text;
+  }
+  std::string node() const { return node_of(devnum.load()); }
+
+  std::string description(int number) const {
+    // Device descriptor (USB 2.0, EP0 64 bytes, iSerialNumber 3, one configuration), then the
+    // configuration: one interface of class 0xFE/0x03 (USBTMC), protocol 1 (USB488), two bulk
+    // endpoints of 512 bytes.
+    const std::vector<unsigned char> descriptors = {
+        0x12, 0x01, 0x00, 0x02, 0x00, 0x00, 0x00, 0x40,
+        static_cast<unsigned char>(options.vendor_id & 0xff), static_cast<unsigned char>(options.vendor_id >> 8),
+        static_cast<unsigned char>(options.product_id & 0xff), static_cast<unsigned char>(options.product_id >> 8),
+        0x00, 0x01, 0x00, 0x00, 0x03, 0x01,
+        0x09, 0x02, 0x20, 0x00, 0x01, 0x01, 0x00, 0x80, 0x32,
+        0x09, 0x04, 0x00, 0x00, 0x02, 0xfe, 0x03, 0x01, 0x00,
+        0x07, 0x05, bulk_out, 0x02, 0x00, 0x02, 0x00,
+        0x07, 0x05, bulk_in, 0x02, 0x00, 0x02, 0x00,
+    };
+    char ids[160];
+    std::snprintf(ids, sizeof ids,
+                  "E: DEVNUM=%03d\nE: DEVNAME=/dev/bus/usb/001/%03d\nA: devnum=%d\\n\nA: idVendor=%04x\\n\nA: idProduct=%04x\\n\n",
+                  number, number, number, options.vendor_id, options.product_id);
+    return "P: /devices/usb1\n"
+           "N: bus/usb/001/" + node_of(number).substr(std::string("/dev/bus/usb/001/").size()) + "\n"
+           "E: SUBSYSTEM=usb\n"
+           "E: DRIVER=usb\n"
+           "E: BUSNUM=001\n"
+           "E: DEVTYPE=usb_device\n"
+           "A: busnum=1\\n\n"
+           "A: bConfigurationValue=1\\n\n"
+           "A: speed=480\\n\n" +
+           std::string(ids) + "A: serial=" + options.serial + "\\n\n" + "H: descriptors=" + hex(descriptors) + "\n";
+  }
+
+  // Adds the device at address `number` with its ioctl handler; throws when umockdev refuses.
+  void enumerate(int number) {
+    GError* error = nullptr;
+    // Attach first, so the node is emulated before libusb can see the device.
+    if (!umockdev_testbed_attach_ioctl(testbed, node_of(number).c_str(), handler, &error)) {
+      const std::string text = error != nullptr ? error->message : "unknown error";
+      g_clear_error(&error);
+      throw std::runtime_error("umockdev: cannot attach the ioctl handler: " + text);
+    }
+    if (!umockdev_testbed_add_from_string(testbed, description(number).c_str(), &error)) {
+      const std::string text = error != nullptr ? error->message : "unknown error";
+      g_clear_error(&error);
+      throw std::runtime_error("umockdev: cannot add the USBTMC device: " + text);
+    }
+  }
+
+  void run_enumerator() {
+    while (true) {
+      std::chrono::steady_clock::time_point until;
+      {
+        std::unique_lock<std::mutex> lock(enumerator_mutex);
+        enumerator_wake.wait(lock, [&] { return stopping || power_cycle_pending; });
+        if (stopping) return;
+        power_cycle_pending = false;
+        until = power_cycle_until;
+      }
+      // Off the bus now (libusb hears the uevent), back at the next address after the boot time.
+      umockdev_testbed_uevent(testbed, "/sys/devices/usb1", "remove");
+      umockdev_testbed_remove_device(testbed, "/sys/devices/usb1");
+      {
+        std::unique_lock<std::mutex> lock(enumerator_mutex);
+        if (enumerator_wake.wait_until(lock, until, [&] { return stopping; })) return;
+      }
+      const int next = devnum.load() + 1;
+      try {
+        enumerate(next);
+      } catch (const std::exception&) {
+        return;  // the test sees the device never come back
+      }
+      devnum = next;
+      umockdev_testbed_uevent(testbed, "/sys/devices/usb1", "add");
+      ++counters.enumerations;
+    }
+  }
+
   void check_tag(const unsigned char* header) {
     const int tag = header[1];
     const bool inverse_ok = header[2] == static_cast<unsigned char>(~header[1]);
@@ -107,6 +200,7 @@ struct UsbtmcSimDevice::Impl {
       case sim::SimReply::Action::none: break;
       case sim::SimReply::Action::send: reply += answer.text + "\n"; break;
       case sim::SimReply::Action::send_truncated: reply += answer.text; break;
+      case sim::SimReply::Action::power_cycle:
       case sim::SimReply::Action::disconnect: {
         // The instrument drops off the bus: everything in flight fails, new URBs get ENODEV.
         const double wall = answer.down_seconds / detector.clock().time_scale();
@@ -118,6 +212,13 @@ struct UsbtmcSimDevice::Impl {
         reply.clear();
         command.clear();
         request_tag = -1;
+        previous_tag = 0;  // a new session after the device comes back
+        if (answer.action == sim::SimReply::Action::power_cycle) {
+          std::lock_guard<std::mutex> lock(enumerator_mutex);
+          power_cycle_pending = true;
+          power_cycle_until = down_until;
+          enumerator_wake.notify_all();
+        }
         break;
       }
     }
@@ -220,7 +321,10 @@ struct UsbtmcSimDevice::Impl {
     const gulong request = umockdev_ioctl_client_get_request(client);
     UMockdevIoctlData* arg = umockdev_ioctl_client_get_arg(client);
     const bool reap = request == USBDEVFS_REAPURB || request == USBDEVFS_REAPURBNDELAY;
-    if (down() && !reap && request != USBDEVFS_DISCARDURB) {
+    // A node of an earlier enumeration is gone for good; the present one while the meter boots.
+    const char* devnode = umockdev_ioctl_client_get_devnode(client);
+    const bool retired = devnode != nullptr && node() != devnode;
+    if ((down() || retired) && !reap && request != USBDEVFS_DISCARDURB) {
       umockdev_ioctl_client_complete(client, -1, ENODEV);
       return TRUE;
     }
@@ -331,53 +435,17 @@ UsbtmcSimDevice::UsbtmcSimDevice(sim::SimDetector& detector, UsbtmcDeviceOptions
   impl_->testbed = umockdev_testbed_new();
   impl_->handler = umockdev_ioctl_base_new();
   g_signal_connect(impl_->handler, "handle-ioctl", G_CALLBACK(&Impl::on_ioctl_signal), impl_.get());
-  GError* error = nullptr;
-  // Attach first, so the node is emulated before libusb can see the device.
-  if (!umockdev_testbed_attach_ioctl(impl_->testbed, impl_->node.c_str(), impl_->handler, &error)) {
-    const std::string text = error != nullptr ? error->message : "unknown error";
-    g_clear_error(&error);
-    throw std::runtime_error("umockdev: cannot attach the ioctl handler: " + text);
-  }
-  const auto& o = impl_->options;
-  // Device descriptor (USB 2.0, EP0 64 bytes, iSerialNumber 3, one configuration), then the
-  // configuration: one interface of class 0xFE/0x03 (USBTMC), protocol 1 (USB488), two bulk
-  // endpoints of 512 bytes.
-  const std::vector<unsigned char> descriptors = {
-      0x12, 0x01, 0x00, 0x02, 0x00, 0x00, 0x00, 0x40,
-      static_cast<unsigned char>(o.vendor_id & 0xff), static_cast<unsigned char>(o.vendor_id >> 8),
-      static_cast<unsigned char>(o.product_id & 0xff), static_cast<unsigned char>(o.product_id >> 8),
-      0x00, 0x01, 0x00, 0x00, 0x03, 0x01,
-      0x09, 0x02, 0x20, 0x00, 0x01, 0x01, 0x00, 0x80, 0x32,
-      0x09, 0x04, 0x00, 0x00, 0x02, 0xfe, 0x03, 0x01, 0x00,
-      0x07, 0x05, bulk_out, 0x02, 0x00, 0x02, 0x00,
-      0x07, 0x05, bulk_in, 0x02, 0x00, 0x02, 0x00,
-  };
-  char ids[64];
-  std::snprintf(ids, sizeof ids, "A: idVendor=%04x\\n\nA: idProduct=%04x\\n\n", o.vendor_id,
-                o.product_id);
-  const std::string description =
-      "P: /devices/usb1\n"
-      "N: bus/usb/001/001\n"
-      "E: SUBSYSTEM=usb\n"
-      "E: DRIVER=usb\n"
-      "E: BUSNUM=001\n"
-      "E: DEVNUM=001\n"
-      "E: DEVNAME=/dev/bus/usb/001/001\n"
-      "E: DEVTYPE=usb_device\n"
-      "A: busnum=1\\n\n"
-      "A: devnum=1\\n\n"
-      "A: bConfigurationValue=1\\n\n"
-      "A: speed=480\\n\n" +
-      std::string(ids) + "A: serial=" + o.serial + "\\n\n" +
-      "H: descriptors=" + hex(descriptors) + "\n";
-  if (!umockdev_testbed_add_from_string(impl_->testbed, description.c_str(), &error)) {
-    const std::string text = error != nullptr ? error->message : "unknown error";
-    g_clear_error(&error);
-    throw std::runtime_error("umockdev: cannot add the USBTMC device: " + text);
-  }
+  impl_->enumerate(impl_->devnum.load());
+  impl_->enumerator = std::thread([this] { impl_->run_enumerator(); });
 }
 
 UsbtmcSimDevice::~UsbtmcSimDevice() {
+  {
+    std::lock_guard<std::mutex> lock(impl_->enumerator_mutex);
+    impl_->stopping = true;
+    impl_->enumerator_wake.notify_all();
+  }
+  if (impl_->enumerator.joinable()) impl_->enumerator.join();
   if (impl_->testbed != nullptr) g_object_unref(impl_->testbed);
   if (impl_->handler != nullptr) g_object_unref(impl_->handler);
   std::lock_guard<std::mutex> lock(impl_->mutex);
@@ -387,6 +455,6 @@ UsbtmcSimDevice::~UsbtmcSimDevice() {
 
 const UsbtmcSimDevice::Counters& UsbtmcSimDevice::counters() const { return impl_->counters; }
 void UsbtmcSimDevice::stall_next_bulk_out() { impl_->stall_out = true; }
-std::string UsbtmcSimDevice::devnode() const { return impl_->node; }
+std::string UsbtmcSimDevice::devnode() const { return impl_->node(); }
 
 }  // namespace gonio::test

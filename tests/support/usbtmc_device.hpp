@@ -2,7 +2,9 @@
 // It adds a USB device (VID:PID, serial, one USBTMC interface with bulk-OUT 0x02 and bulk-IN
 // 0x81) to a umockdev testbed and answers libusb's usbfs ioctls in the test process: bulk URBs
 // carry USBTMC messages to and from the SimDetector, control URBs answer the USBTMC class
-// requests (clear, abort) and the serial-number string descriptor.
+// requests (clear, abort) and the serial-number string descriptor. A detector.power_cycle makes
+// the device leave the bus at once and enumerate again, at the next device address, when the
+// meter has booted (the fault's duration), as a real USB instrument does.
 #pragma once
 
 #include <atomic>
@@ -40,11 +42,12 @@ class UsbtmcSimDevice {
     std::atomic<std::int64_t> abort_bulk_out{0};   // INITIATE_ABORT_BULK_OUT
     std::atomic<std::int64_t> discarded_urbs{0};   // URBs libusb cancelled (its timeouts)
     std::atomic<int> last_tag{0};
+    std::atomic<std::int64_t> enumerations{1};     // 1 at start, one more after each power cycle
   };
   const Counters& counters() const;
   // The next bulk-OUT URB stalls (EPIPE), as a device refusing a malformed message would.
   void stall_next_bulk_out();
-  std::string devnode() const;
+  std::string devnode() const;  // the present one: /dev/bus/usb/001/00N
 
  private:
   struct Impl;

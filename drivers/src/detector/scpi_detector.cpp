@@ -1,6 +1,8 @@
 // SCPI detector driver: command sequencing, settle waits and strict reply parsing.
 #include "gonio/drivers/scpi_detector.hpp"
 
+#include "scpi_text.hpp"
+
 #include <charconv>
 #include <chrono>
 #include <cmath>
@@ -10,71 +12,12 @@
 namespace gonio::drivers {
 namespace {
 
-DeviceError make_error(ErrorKind kind, bool retryable, std::string message) {
-  DeviceError error;
-  error.kind = kind;
-  error.retryable = retryable;
-  error.message = std::move(message);
-  return error;
-}
-
-// Replies are quoted in messages with control bytes escaped, so a garbled reply stays readable.
-std::string quoted(std::string_view text) {
-  std::string out = "\"";
-  for (const char c : text.substr(0, 80)) {
-    const auto byte = static_cast<unsigned char>(c);
-    if (byte < 0x20 || byte > 0x7e) {
-      static const char digits[] = "0123456789abcdef";
-      out += "\\x";
-      out += digits[byte >> 4];
-      out += digits[byte & 15];
-    } else {
-      out += c;
-    }
-  }
-  if (text.size() > 80) out += "...";
-  return out + "\"";
-}
-
-DeviceError bad_reply(std::string_view reply, const std::string& what) {
-  return make_error(ErrorKind::protocol, true,
-                    "detector reply " + quoted(reply) + " is not valid: " + what);
-}
-
-// A decimal floating-point number spanning the whole field (strtod would accept blanks, hex,
-// "inf" and "nan"; a detector never sends those).
-bool parse_decimal(std::string_view field, double& out) {
-  if (field.empty() || field.size() > 40) return false;
-  for (const char c : field) {
-    if (!((c >= '0' && c <= '9') || c == '.' || c == 'e' || c == 'E' || c == '+' || c == '-'))
-      return false;
-  }
-  const char* first = field.data();
-  const char* last = first + field.size();
-  if (*first == '+') {  // from_chars rejects a leading '+'...
-    ++first;
-    // ...but would take the '-' after it: "+-1" is not a number (found by fuzz_detector_reply).
-    if (first != last && *first == '-') return false;
-  }
-  if (first == last) return false;
-  const auto [end, error] = std::from_chars(first, last, out, std::chars_format::general);
-  return error == std::errc() && end == last && std::isfinite(out);
-}
-
-std::vector<std::string_view> split(std::string_view text, char separator) {
-  std::vector<std::string_view> fields;
-  std::size_t start = 0;
-  while (true) {
-    const std::size_t end = text.find(separator, start);
-    fields.push_back(text.substr(start, end == std::string_view::npos ? end : end - start));
-    if (end == std::string_view::npos) return fields;
-    start = end + 1;
-  }
-}
-
-void wait_seconds(double seconds) {
-  if (seconds > 0) std::this_thread::sleep_for(std::chrono::duration<double>(seconds));
-}
+using detail::bad_reply;
+using detail::make_error;
+using detail::parse_decimal;
+using detail::quoted;
+using detail::split;
+using detail::wait_seconds;
 
 }  // namespace
 
@@ -198,14 +141,17 @@ Result<DetectorInfo> ScpiDetector::configure() {
   if (!parse_decimal(*integration, seconds) || !(seconds > 0))
     return bad_reply(*integration, "INT? is not a positive number of seconds");
 
-  info_ = DetectorInfo{*identity, std::move(*scales)};
+  info_ = DetectorInfo{};
+  info_.identity = *identity;
+  info_.full_scale = std::move(*scales);
+  info_.unit = options_.unit;
   range_ = parsed;
   integration_ = seconds;
   auto_range_ = false;
   configured_ = true;
   // Re-apply what the caller had set (after a reconnect).
   if (wanted_integration_) {
-    if (Status s = set_integration(*wanted_integration_); !s) return s.error();
+    if (Result<double> s = set_integration(*wanted_integration_); !s) return s.error();
   }
   if (wanted_auto_ && *wanted_auto_) {
     if (Status s = set_auto_range(true); !s) return s.error();
@@ -261,27 +207,27 @@ Status ScpiDetector::set_auto_range(bool on) {
   return ok_status();
 }
 
-Status ScpiDetector::set_integration(double seconds) {
+Result<double> ScpiDetector::set_integration(double seconds) {
   if (!(seconds >= 1e-6 && seconds <= 100.0))
     return make_error(ErrorKind::invalid_argument, false,
                       "integration time " + std::to_string(seconds) +
                           " s is outside [1e-6, 100] s");
-  if (Status s = ensure_configured(); !s) return s;
+  if (Status s = ensure_configured(); !s) return s.error();
   wanted_integration_ = seconds;
   char text[40];
   std::snprintf(text, sizeof text, "CONF:INT %.9g", seconds);
-  if (Status s = send(text); !s) return s;
+  if (Status s = send(text); !s) return s.error();
   Result<std::string> now = query("INT?", options_.timeout);
   if (!now) return now.error();
   double echoed = 0;
   if (!parse_decimal(*now, echoed)) return bad_reply(*now, "INT? is not a number");
   // The device keeps at least 6 significant digits.
   if (std::abs(echoed - seconds) > 1e-5 * seconds) {
-    if (Status errors = check_errors(text); !errors) return errors;
+    if (Status errors = check_errors(text); !errors) return errors.error();
     return bad_reply(*now, std::string("INT? after ") + text);
   }
   integration_ = echoed;
-  return ok_status();
+  return echoed;
 }
 
 Result<DetectorReading> ScpiDetector::reading(const char* command) {

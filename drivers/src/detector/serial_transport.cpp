@@ -183,8 +183,7 @@ Result<std::string> SerialTransport::read_line(double timeout_seconds) {
       error.native_text = std::strerror(ETIMEDOUT);
       error.message = describe() + ": no complete reply line in " +
                       std::to_string(timeout_seconds) + " s";
-      if (!buffer_.empty()) error.message += " (" + std::to_string(buffer_.size()) +
-                                             " bytes without terminator: truncated reply)";
+      if (!buffer_.empty()) error.message += detail::unterminated(buffer_.size(), options_.terminator);
       return error;
     }
     char chunk[256];

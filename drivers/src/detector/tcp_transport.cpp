@@ -165,8 +165,7 @@ Result<std::string> TcpTransport::read_line(double timeout_seconds) {
       DeviceError error = errno_error(ErrorKind::timeout, true, ETIMEDOUT,
                                       describe() + ": no complete reply line in " +
                                           std::to_string(timeout_seconds) + " s");
-      if (!buffer_.empty()) error.message += " (" + std::to_string(buffer_.size()) +
-                                             " bytes without terminator: truncated reply)";
+      if (!buffer_.empty()) error.message += detail::unterminated(buffer_.size(), options_.terminator);
       return error;
     }
     char chunk[512];

@@ -1,5 +1,6 @@
 // The simulated detector's wire ends: a TCP server and a pty. Each runs one poll loop on its own
-// thread; a self-pipe wakes it for stop(). Commands are "\n"-terminated lines ("\r" is ignored).
+// thread; a self-pipe wakes it for stop(). Commands are lines ended by CR or LF (a meter set to
+// CRLF or LFCR sends both); replies end with the instrument's terminator.
 #include <arpa/inet.h>
 #include <fcntl.h>
 #include <netinet/in.h>
@@ -41,12 +42,12 @@ bool write_all(int fd, const std::string& data) {
   return true;
 }
 
-// Splits input into lines; returns the complete ones.
+// Splits input into lines at CR or LF; returns the complete, non-empty ones.
 std::vector<std::string> take_lines(std::string& buffer) {
   std::vector<std::string> lines;
   std::size_t start = 0;
-  for (std::size_t end; (end = buffer.find('\n', start)) != std::string::npos; start = end + 1)
-    lines.push_back(buffer.substr(start, end - start));
+  for (std::size_t end; (end = buffer.find_first_of("\r\n", start)) != std::string::npos; start = end + 1)
+    if (end > start) lines.push_back(buffer.substr(start, end - start));
   buffer.erase(0, start);
   if (buffer.size() > 4096) buffer.clear();  // a line this long is noise, not a command
   return lines;
@@ -79,13 +80,15 @@ bool wait_unless_woken(const WakePipe& pipe, double wall_seconds) {
   }
 }
 
-// Sends one reply as the SimReply says; false when the line must be dropped (disconnect).
-bool deliver(int fd, const SimReply& reply) {
+// Sends one reply as the SimReply says; false when the line must be dropped (disconnect). A
+// power cycle leaves the line up and quiet (SimDetector answers nothing while it boots).
+bool deliver(int fd, const SimReply& reply, const std::string& terminator) {
   switch (reply.action) {
     case SimReply::Action::none: return true;
-    case SimReply::Action::send: return write_all(fd, reply.text + "\n");
+    case SimReply::Action::send: return write_all(fd, reply.text + terminator);
     case SimReply::Action::send_truncated: return write_all(fd, reply.text);
     case SimReply::Action::disconnect: return false;
+    case SimReply::Action::power_cycle: return true;
   }
   return true;
 }
@@ -167,7 +170,7 @@ struct DetectorTcpServer::Impl {
                 down_seconds = reply.down_seconds;
                 break;
               }
-              if (!deliver(c.fd, reply)) { drop = true; break; }
+              if (!deliver(c.fd, reply, detector.config().terminator)) { drop = true; break; }
             }
           }
         }
@@ -297,7 +300,7 @@ struct DetectorPtyServer::Impl {
           down_seconds = reply.down_seconds;
           break;
         }
-        deliver(master, reply);
+        deliver(master, reply, detector.config().terminator);
       }
       if (down_seconds >= 0) {
         // Hang up: the pty goes away with its /dev/pts entry; a new one appears later.

@@ -24,3 +24,17 @@ if(TARGET gonio_test_usbtmc AND UMOCKDEV_WRAPPER)
 endif()
 
 gonio_test(detector_sim_test SOURCES test_sim_detector.cpp LIBS gonio_sim gonio_drivers)
+
+# The meter models against their twins, wired from a rig file as goniod and gonio-sim wire them
+# (meter_fixture.hpp: goniod_core's make_detector, gonio-sim's twin_config).
+gonio_test(detector_meter_parse_test SOURCES test_meter_parse.cpp LIBS gonio_drivers goniod_core)
+target_compile_definitions(detector_meter_parse_test PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+
+# Keithley 6485/6487 on RS-232 (a pty: the shim is preloaded) and on a serial device server (TCP).
+add_executable(detector_keithley_test test_keithley.cpp)
+target_link_libraries(detector_keithley_test PRIVATE goniod_core gonio_drivers gonio_sim GTest::gtest_main
+  gonio_warnings)
+target_compile_definitions(detector_keithley_test PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+add_dependencies(detector_keithley_test gonio_pty_shim)
+gtest_discover_tests(detector_keithley_test DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "LD_PRELOAD=$<TARGET_FILE:gonio_pty_shim>")

@@ -51,7 +51,7 @@ TEST(SerialEndpoint, ParsesPathAndBaud) {
 }
 
 TEST(SerialTransport, MissingDeviceIsDisconnectedNamingThePath) {
-  gonio::drivers::SerialTransport transport({"/dev/gonio-no-such-port", 115200, '\n', 1.0});
+  gonio::drivers::SerialTransport transport({"/dev/gonio-no-such-port", 115200, "\n", 1.0});
   auto status = transport.write_line("*IDN?");
   ASSERT_FALSE(status.ok());
   EXPECT_EQ(status.error().kind, ErrorKind::disconnected);

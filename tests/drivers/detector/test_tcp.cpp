@@ -48,7 +48,7 @@ TEST(TcpTransport, NobodyListeningIsDisconnectedAndRetryable) {
     gonio::sim::DetectorTcpServer server(sim);
     port = server.start("127.0.0.1", 0);
   }
-  gonio::drivers::TcpTransport transport({"127.0.0.1", port, 1.0, '\n'});
+  gonio::drivers::TcpTransport transport({"127.0.0.1", port, 1.0, "\n"});
   auto status = transport.write_line("*IDN?");
   ASSERT_FALSE(status.ok());
   EXPECT_EQ(status.error().kind, ErrorKind::disconnected);
@@ -67,7 +67,7 @@ TEST(ScpiDetectorTcp, WrongIdentityIsRefusedNamingBoth) {
   ScpiDetectorOptions options;
   options.identity_prefix = "GONIO,PD-300";
   ScpiDetector detector(std::make_unique<gonio::drivers::TcpTransport>(
-                            gonio::drivers::TcpTransportOptions{"127.0.0.1", port, 1.0, '\n'}),
+                            gonio::drivers::TcpTransportOptions{"127.0.0.1", port, 1.0, "\n"}),
                         options);
   auto info = detector.configure();
   ASSERT_FALSE(info.ok());
@@ -86,7 +86,7 @@ TEST(ScpiDetectorTcp, OutOfRangeSettingsAreInvalidArguments) {
   ScpiDetectorOptions options;
   options.identity_prefix = "GONIO,PD-300";
   ScpiDetector detector(std::make_unique<gonio::drivers::TcpTransport>(
-                            gonio::drivers::TcpTransportOptions{"127.0.0.1", port, 1.0, '\n'}),
+                            gonio::drivers::TcpTransportOptions{"127.0.0.1", port, 1.0, "\n"}),
                         options);
   ASSERT_TRUE(detector.configure().ok());
   auto range = detector.set_range(7);

@@ -32,7 +32,9 @@
 //   u^2(S) = max(spread^2, sigma^2(S)) / N, sigma^2(S) = r^2 + G q |S| / t + (rho (S - D))^2 (R2)
 //            r: read noise per reading; q |S| / (G t) the shot noise of the photocurrent S / G over
 //            an integration time t, in reading units; rho: source flicker (relative, per reading);
-//            the dark takes the same without the flicker term.
+//            the dark takes the same without the flicker term. Readings are in the instrument's
+//            unit (NoiseModel::unit); the shot term is a photocurrent's and applies to amperes only
+//            (a power meter's watts or a lock-in's volts: r, rho and the measured spread).
 //   u^2(N) = u^2(S) + u^2(D), N = S - D
 //   u^2(f) = (f / N_s)^2 u^2(N_s) + f^2 [u^2(N_i) / N_i^2 + 2 g^2]                              (R3)
 //            g: relative uncertainty of each calibrated gain; (f / N_s) is written without N_s so
@@ -55,6 +57,7 @@
 namespace gonio::analysis {
 
 enum class DetectorMode { power, radiance };          // rig file: detector_mode
+enum class SignalUnit { ampere, watt, volt };         // rig file: [detector] unit (A | W | V)
 enum class BtdfConvention { incident, transmitted };  // rig file: btdf_convention
 
 // The rig's optics, from the rig file's [sample] and [aperture] tables.
@@ -88,7 +91,7 @@ Corrections corrections(const RigOptics& optics, Medium lit_from, Lobe lobe);
 
 // One averaged reading on one range, raw: nothing here is corrected yet.
 struct Reading {
-  double signal = 0.0;      // S: mean of the repeats, detector units (amperes for shot noise)
+  double signal = 0.0;      // S: mean of the repeats, in the instrument's unit
   double dark = 0.0;        // D: dark reading on the same range, same units
   double gain = 1.0;        // G: calibrated gain of the range
   double full_scale = 0.0;  // of the range; 0 = unknown (then only `overload` flags it)
@@ -100,8 +103,9 @@ struct Reading {
 };
 
 struct NoiseModel {
-  double read_noise = 0.0;        // r: rms per reading, detector units
-  double integration_time = 0.0;  // t, s per reading; > 0 adds the shot noise of (R2)
+  SignalUnit unit = SignalUnit::ampere;  // of the readings; the shot term of (R2) needs amperes
+  double read_noise = 0.0;        // r: rms per reading, in the readings' unit
+  double integration_time = 0.0;  // t, s per reading; > 0 adds the shot noise of (R2) (amperes only)
   double relative = 0.0;          // rho: source flicker, fraction rms per reading
   double gain_relative = 0.0;     // g: relative standard uncertainty of each range gain
   double noise_floor = 0.0;       // net gain-corrected signal (S - D)/G at or below which a

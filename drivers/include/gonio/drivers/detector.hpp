@@ -1,5 +1,6 @@
-// Detector trait over a line transport. Values in the detector's unit (amperes for a photodiode
-// amplifier), ranges numbered 0 (most sensitive) upward.
+// Detector trait over a line transport. Values in the instrument's unit (amperes for a picoammeter
+// or photodiode amplifier, watts for an optical power meter: DetectorInfo::unit), ranges numbered
+// 0 (most sensitive) upward. Each meter model is a small dialect behind this trait (meters.hpp).
 #pragma once
 
 #include <string>
@@ -10,14 +11,18 @@
 namespace gonio::drivers {
 
 struct DetectorReading {
-  double value = 0.0;  // amperes
+  double value = 0.0;  // in the instrument's unit
   int range = 0;
   bool overload = false;
 };
 
 struct DetectorInfo {
   std::string identity;        // *IDN? reply
-  std::vector<double> full_scale;  // amperes per range
+  std::vector<double> full_scale;  // per range, in `unit`
+  std::string model;           // the model's name ("keithley-6485"); empty: the reference dialect
+  std::string unit = "A";      // "A" | "W" | "V"
+  std::string sensor;          // the sensor head's identity where the meter has one (SYST:SENS:IDN?)
+  std::string notes;           // what the connect sequence did that the operator may want to know
 };
 
 class Detector {
@@ -26,9 +31,13 @@ class Detector {
   virtual Result<DetectorInfo> configure() = 0;  // identify, reset, read the range table
   virtual Status set_range(int range) = 0;       // waits out the settle time after a change
   virtual Status set_auto_range(bool on) = 0;
-  virtual Status set_integration(double seconds) = 0;
+  // The instrument's own integration time nearest `seconds` (NPLC, an averaging count): returns
+  // the time it applies, which a model with coarse steps or limits may not make equal.
+  virtual Result<double> set_integration(double seconds) = 0;
   virtual Result<DetectorReading> read() = 0;    // integrates once and reads
-  virtual Result<DetectorReading> read_dark() = 0;  // shutter closed
+  // The dark reading: the reference dialect's shutter (DARK?), a Keithley's zero check; a meter
+  // with neither (power meters, lock-ins) subtracts its own zero and reads 0 here.
+  virtual Result<DetectorReading> read_dark() = 0;
 };
 
 // A byte stream with line framing: serial port, raw TCP or USBTMC messages.

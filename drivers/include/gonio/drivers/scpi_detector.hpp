@@ -18,6 +18,7 @@ struct ScpiDetectorOptions {
   double timeout = 2.0;         // seconds per query, on top of the integration time of a reading
   int max_auto_range_steps = 8; // re-reads after auto-range changes before giving up
   bool reset_on_configure = true;  // send *RST before identifying
+  std::string unit = "A";          // the unit its readings are in (rig: [detector] unit)
 
   std::optional<std::string> validate() const;  // nullopt when valid, else what is wrong
 };
@@ -37,7 +38,7 @@ class ScpiDetector final : public Detector {
   Result<DetectorInfo> configure() override;
   Status set_range(int range) override;
   Status set_auto_range(bool on) override;
-  Status set_integration(double seconds) override;
+  Result<double> set_integration(double seconds) override;
   Result<DetectorReading> read() override;
   Result<DetectorReading> read_dark() override;
 

@@ -14,7 +14,7 @@ namespace gonio::drivers {
 struct SerialTransportOptions {
   std::string path;        // /dev/ttyUSB0, or a symlink to it (resolved on every open)
   int baud = 115200;
-  char terminator = '\n';
+  std::string terminator = "\n";  // what ends each line sent; replies end at its last byte
   double write_timeout = 1.0;  // seconds
 };
 

@@ -12,7 +12,7 @@ struct TcpTransportOptions {
   std::string host = "127.0.0.1";
   int port = 5025;
   double connect_timeout = 2.0;  // seconds
-  char terminator = '\n';
+  std::string terminator = "\n";  // what ends each line sent; replies end at its last byte
 };
 
 // "host:port" -> options; invalid_argument naming the text when it is not that.

@@ -7,7 +7,7 @@
 //   count = 3                # fires this many times in a row (default 1)
 //   probability = 0.0        # instead of after/count: each event fires with this chance (seeded)
 //   code = 6                 # Modbus exception code (modbus.exception), default 4
-//   duration = 2.0           # rig seconds (detector.disconnect), default 1
+//   duration = 2.0           # rig seconds (detector.disconnect, detector.power_cycle), default 1
 //   rate = 0.05              # source.drift: fractional power change per rig hour
 //
 // Sites count their own events: a Modbus request to a unit (modbus.*), a move command to an axis
@@ -48,7 +48,9 @@ enum class FaultKind {
   detector_disconnect, // the detector goes away for `duration` rig seconds
   detector_garble,     // one reply is garbled
   detector_truncate,   // one reply is cut short (no terminator)
-  detector_saturate,   // readings overload
+  detector_saturate,   // readings overload (a Keithley or Thorlabs twin: the over-range code)
+  detector_zero_lost,  // a Keithley's zero correction stops matching its input offset
+  detector_power_cycle,// the meter loses power: no reply, settings lost, quiet for `duration`
   source_drift,        // source power drifts by `rate` per rig hour
 };
 

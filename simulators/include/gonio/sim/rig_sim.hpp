@@ -27,6 +27,14 @@
 
 namespace gonio::sim {
 
+// The twin of one instrument of the rig ([detector] or [monitor]) as gonio-sim builds it: its
+// model's profile (the one goniod's driver reads) for the identity (the real *IDN? with `serial`
+// as its serial number), range table, terminator and limits; [simulator] for the input's noise,
+// in the instrument's unit; [sample] wavelength for a power meter's light. Throws
+// std::invalid_argument for a model without a twin.
+SimDetectorConfig twin_config(const protocol::DetectorConfig& detector, const protocol::Rig& rig,
+                              const SimulatorConfig& sim, const std::string& serial);
+
 struct RigSimOptions {
   // The rig file's [simulator] table (load_simulator_config); the defaults when not given.
   SimulatorConfig simulator;

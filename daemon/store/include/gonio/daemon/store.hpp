@@ -109,8 +109,8 @@ struct SampleRecord {
   std::int64_t run_id = 0;
   std::int64_t point_index = 0;
   double rig_time = 0;            // seconds, simulator or wall clock of the rig
-  double raw_signal = 0;          // amperes, mean of repeats
-  double raw_std = 0;             // amperes, spread of repeats
+  double raw_signal = 0;          // the detector's unit (the run's rig snapshot, [detector] unit), mean of repeats
+  double raw_std = 0;             // the same unit, spread of repeats
   int repeats = 1;
   int range = 0;
   double gain = 1;

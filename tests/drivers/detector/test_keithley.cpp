@@ -172,11 +172,13 @@ TYPED_TEST_P(KeithleyWire, ALostZeroIsNoticedAtTheDarkAndAcquiredAgain) {
   EXPECT_LT(std::abs(dark->value), 1e-11);  // read again after the new zero
   EXPECT_EQ(this->m_.twin->zero_acquisitions(), 2);
   EXPECT_EQ(this->keithley().zero_acquisitions(), 2);
-  EXPECT_EQ(this->m_.twin->handle("SYST:ZCH?"), "0");  // zero check is off again
   auto after = this->m_.driver->read();
   ASSERT_TRUE(after.ok()) << after.error().describe();
   EXPECT_NEAR(after->value, 1e-9 + 2e-12, 2e-11);
   EXPECT_EQ(after->range, 0);
+  // Zero check is off again. Asked after a query: the driver's last commands have no reply, so
+  // only a later reply proves the twin has taken them off the wire.
+  EXPECT_EQ(this->m_.twin->handle("SYST:ZCH?"), "0");
 }
 
 TYPED_TEST_P(KeithleyWire, TheDarkIsAZeroCheckReading) {
@@ -187,10 +189,10 @@ TYPED_TEST_P(KeithleyWire, TheDarkIsAZeroCheckReading) {
   ASSERT_TRUE(dark.ok()) << dark.error().describe();
   EXPECT_LT(std::abs(dark->value), 1e-11);
   EXPECT_EQ(this->m_.twin->zero_acquisitions(), 1);  // the zero held: not acquired again
-  EXPECT_EQ(this->m_.twin->handle("SYST:ZCH?"), "0");
   auto reading = this->m_.driver->read();
   ASSERT_TRUE(reading.ok());
   EXPECT_NEAR(reading->value, 1.5e-9 + 2e-12, 2e-11);
+  EXPECT_EQ(this->m_.twin->handle("SYST:ZCH?"), "0");  // after a reply: SYST:ZCH OFF has arrived
 }
 
 TYPED_TEST_P(KeithleyWire, GarbledReplyIsAProtocolErrorAndTheNextReadWorks) {
@@ -238,7 +240,7 @@ TYPED_TEST_P(KeithleyWire, APowerCycleGoesQuietAndTheConnectSequenceRunsAgain) {
   // The meter came back with its power-on settings; the driver ran the connect sequence and put
   // back what it had been asked for.
   EXPECT_EQ(this->keithley().zero_acquisitions(), 2);
-  EXPECT_EQ(this->m_.twin->zero_acquisitions(), 1);  // the twin's count restarted with its power
+  EXPECT_EQ(this->m_.twin->zero_acquisitions(), 2);  // the twin saw the zero acquired again after power-on
   EXPECT_EQ(this->m_.twin->handle("SYST:ZCH?"), "0");
   EXPECT_EQ(this->m_.twin->handle("FORM:ELEM?"), "READ");
   EXPECT_NEAR(std::stod(this->m_.twin->handle("SENS:CURR:NPLC?")), 1.0, 1e-9);

@@ -42,6 +42,7 @@ Result<DetectorInfo> ThorlabsPowerMeter::configure() {
   if (const auto problem = options_.validate())
     return make_error(ErrorKind::invalid_argument, false, options_.table + ": " + *problem);
   configured_ = false;
+  range_known_ = false;  // a reconnected (or power-cycled) meter is on a range of its own
   (void)session_->take_lost();
   (void)session_->transport().clear();
   Result<std::string> identity = session_->query("*IDN?", options_.timeout);
@@ -163,8 +164,9 @@ Status ThorlabsPowerMeter::apply_range(int range) {
     return make_error(ErrorKind::protocol, true,
                       "meter is on range " + std::to_string(*now) + " after setting range " + std::to_string(range) +
                           ": check " + options_.table + " ranges against the meter's");
-  const bool changed = range != range_ || auto_range_;
+  const bool changed = !range_known_ || range != range_ || auto_range_;
   range_ = range;
+  range_known_ = true;
   auto_range_ = false;
   // A range change interrupts the measurement (up to 10 ms on these meters).
   if (changed) detail::wait_seconds(options_.range_settle);
@@ -183,6 +185,7 @@ Status ThorlabsPowerMeter::apply_auto(bool on) {
   Result<int> range = query_range();
   if (!range) return range.error();
   range_ = *range;
+  range_known_ = true;
   return ok_status();
 }
 

@@ -38,3 +38,13 @@ target_compile_definitions(detector_keithley_test PRIVATE GONIO_SOURCE_DIR="${PR
 add_dependencies(detector_keithley_test gonio_pty_shim)
 gtest_discover_tests(detector_keithley_test DISCOVERY_TIMEOUT 60
   PROPERTIES ENVIRONMENT "LD_PRELOAD=$<TARGET_FILE:gonio_pty_shim>")
+
+# Thorlabs PM100 on USBTMC: libusb against the twin as a umockdev device at Thorlabs' VID:PID.
+if(TARGET gonio_test_usbtmc AND UMOCKDEV_WRAPPER)
+  add_executable(detector_thorlabs_test test_thorlabs.cpp)
+  target_link_libraries(detector_thorlabs_test PRIVATE goniod_core gonio_drivers gonio_sim gonio_test_usbtmc
+    GTest::gtest_main gonio_warnings)
+  target_compile_definitions(detector_thorlabs_test PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}")
+  set_target_properties(detector_thorlabs_test PROPERTIES CROSSCOMPILING_EMULATOR ${UMOCKDEV_WRAPPER})
+  gtest_discover_tests(detector_thorlabs_test DISCOVERY_TIMEOUT 60)
+endif()

@@ -173,6 +173,7 @@ class ThorlabsPowerMeter final : public Detector {
   DetectorInfo info_;
   bool configured_ = false;
   int range_ = 0;
+  bool range_known_ = false;  // range_ is the meter's (false from each connect until a range is set)
   bool auto_range_ = false;
   std::int64_t average_count_ = 1;
   std::optional<int> wanted_range_;

@@ -48,3 +48,13 @@ if(TARGET gonio_test_usbtmc AND UMOCKDEV_WRAPPER)
   set_target_properties(detector_thorlabs_test PROPERTIES CROSSCOMPILING_EMULATOR ${UMOCKDEV_WRAPPER})
   gtest_discover_tests(detector_thorlabs_test DISCOVERY_TIMEOUT 60)
 endif()
+
+# The Keithley driver against keithley_peer.py (a Python meter written from real-devices.md) on a pty.
+add_executable(detector_keithley_peer_test test_keithley_peer.cpp)
+target_link_libraries(detector_keithley_peer_test PRIVATE goniod_core gonio_drivers gonio_sim gonio_test_support
+  GTest::gtest_main gonio_warnings)
+target_compile_definitions(detector_keithley_peer_test PRIVATE GONIO_SOURCE_DIR="${PROJECT_SOURCE_DIR}"
+  GONIO_KEITHLEY_PEER="${CMAKE_CURRENT_SOURCE_DIR}/keithley_peer.py")
+add_dependencies(detector_keithley_peer_test gonio_pty_shim)
+gtest_discover_tests(detector_keithley_peer_test DISCOVERY_TIMEOUT 60
+  PROPERTIES ENVIRONMENT "LD_PRELOAD=$<TARGET_FILE:gonio_pty_shim>")

@@ -93,7 +93,7 @@ void BM_Pty(benchmark::State& state) {
   gonio::sim::DetectorPtyServer server(rig.sim);
   const std::string path = server.start();
   read_loop(state, std::make_unique<gonio::drivers::SerialTransport>(
-                       gonio::drivers::SerialTransportOptions{path, 115200, '\n', 1.0}));
+                       gonio::drivers::SerialTransportOptions{path, 115200, "\n", 1.0}));
 }
 
 void BM_Usbtmc(benchmark::State& state) {

@@ -381,3 +381,18 @@ TEST(AxisFaults, LimitTripsMidMove) {
   EXPECT_TRUE(s.status & status_bit::limit_low);
   EXPECT_EQ(s.fault_code, static_cast<std::uint16_t>(AxisFaultCode::limit_low));
 }
+
+// The meters' own faults: a power cycle takes a duration, a lost zero does not.
+TEST(FaultScript, TheMetersFaultsParseAndDurationBelongsToThoseThatLast) {
+  const FaultScript script = FaultScript::parse(
+      "[[fault]]\nkind = \"detector.power_cycle\"\nafter = 4\nduration = 0.5\n\n"
+      "[[fault]]\nkind = \"detector.zero_lost\"\nafter = 7\n",
+      "faults.toml", 1);
+  ASSERT_EQ(script.faults().size(), 2u);
+  EXPECT_EQ(script.faults()[0].kind, FaultKind::detector_power_cycle);
+  EXPECT_DOUBLE_EQ(script.faults()[0].duration, 0.5);
+  EXPECT_EQ(script.faults()[1].kind, FaultKind::detector_zero_lost);
+  const std::string error = parse_error("[[fault]]\nkind = \"detector.zero_lost\"\nduration = 2.0\n");
+  EXPECT_NE(error.find("does not apply to detector.zero_lost"), std::string::npos) << error;
+  EXPECT_NE(error.find("only to detector.disconnect and detector.power_cycle"), std::string::npos) << error;
+}

@@ -285,6 +285,9 @@ nlohmann::json RigSim::final_json() const {
   // switches means a driver that did not wait out a settle.
   j["detector_auto_range_changes"] = detector_->auto_range_changes();
   j["detector_reads_during_settle"] = detector_->reads_during_settle();
+  // The meters' own events: zero corrections acquired (Keithley) and power cycles (a fault).
+  j["detector_zero_acquisitions"] = detector_->zero_acquisitions();
+  j["detector_power_cycles"] = detector_->power_cycles();
   if (!faults_.faults().empty()) j["fault_script"] = {{"events", faults_.event_counts()}, {"fired", faults_.fired()}};
   if (monitor_) {
     j["monitor_queries"] = monitor_->queries();

@@ -136,6 +136,30 @@ TEST_F(Thorlabs, AboveAFixedRangeIsOverload) {
   EXPECT_DOUBLE_EQ(reading->value, 1e-6);
 }
 
+TEST_F(Thorlabs, TheOverRangeCodeIsOverload) {
+  start();
+  setup();
+  ASSERT_TRUE(m_.driver->set_range(3).ok());
+  const std::int64_t queries = m_.twin->queries();
+  m_.stop();
+  Fault fault;
+  fault.kind = FaultKind::detector_saturate;  // the twin answers 9.9E37
+  fault.after = queries;
+  start({fault});
+  setup();
+  ASSERT_TRUE(m_.driver->set_range(3).ok());
+  ASSERT_EQ(m_.twin->queries(), queries);
+  m_.input = 5e-5;  // within the 100 uW range: only the code says overload
+  auto reading = m_.driver->read();
+  ASSERT_TRUE(reading.ok()) << reading.error().describe();
+  EXPECT_TRUE(reading->overload);
+  EXPECT_DOUBLE_EQ(reading->value, 1e-4);
+  auto next = m_.driver->read();
+  ASSERT_TRUE(next.ok()) << next.error().describe();
+  EXPECT_FALSE(next->overload);
+  EXPECT_NEAR(next->value, 5e-5, 1e-9);
+}
+
 TEST_F(Thorlabs, ADarkReadsTheMetersOwnZero) {
   start();
   setup();

@@ -28,7 +28,7 @@ function(gonio_test_gonioctl_dependency name src)
   endif()
 endfunction()
 
-foreach(part support analysis protocol drivers/modbus drivers/detector simulators daemon integration fitting reliability fuzz_regressions deploy)
+foreach(part support analysis protocol drivers/modbus drivers/detector simulators daemon integration fitting reliability fuzz_regressions deploy web)
   if(EXISTS ${CMAKE_CURRENT_SOURCE_DIR}/${part}/CMakeLists.txt)
     add_subdirectory(${part})
   endif()

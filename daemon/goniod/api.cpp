@@ -5,12 +5,16 @@
 #include <algorithm>
 #include <cctype>
 #include <chrono>
+#include <cmath>
+#include <cstdlib>
 #include <regex>
 #include <thread>
 
 #include "gonio/daemon/fit_input.hpp"
 #include "http_workers.hpp"
 #include "gonio/protocol/version.hpp"
+#include "run_files.hpp"
+#include "web_assets.hpp"
 
 namespace gonio::goniod {
 namespace {
@@ -190,9 +194,13 @@ const std::vector<Endpoint>& endpoints() {
       {std::regex("/v1/runs/[^/]+"), {"GET"}, {}},
       {std::regex("/v1/runs/[^/]+/(samples|events)"), {"GET"}, {"limit", "after"}},
       {std::regex("/v1/runs/[^/]+/fits"), {"GET", "POST"}, {}},
+      {std::regex("/v1/runs/[^/]+/fits/[^/]+/curve"), {"GET"}, {"model", "step"}},
+      {std::regex("/v1/runs/[^/]+/export"), {"GET"}, {"format", "side", "incidence"}},
+      {std::regex("/v1/runs/[^/]+/plot"), {"GET"}, {"format", "side", "fit"}},
       {std::regex("/v1/runs/[^/]+/(pause|resume|abort)"), {"POST"}, {}},
       {std::regex("/v1/estop"), {"POST"}, {}},
       {std::regex("/v1/events"), {"GET"}, {"after"}},
+      {std::regex("/|/web/.+"), {"GET"}, {}},  // the web page's files (web_assets.hpp)
   };
   return all;
 }
@@ -229,6 +237,33 @@ std::string media_type(const std::string& header) {
   while (!type.empty() && (type.front() == ' ' || type.front() == '\t')) type.erase(type.begin());
   std::transform(type.begin(), type.end(), type.begin(), [](unsigned char c) { return static_cast<char>(std::tolower(c)); });
   return type;
+}
+
+// Every answer, the API's and the page's: the page's scripts and styles come from goniod only (no
+// inline script or style, no eval), it is never framed, and no type is sniffed.
+constexpr const char* kContentSecurityPolicy =
+    "default-src 'self'; script-src 'self'; style-src 'self'; img-src 'self'; connect-src 'self'; "
+    "object-src 'none'; base-uri 'none'; form-action 'none'; frame-ancestors 'none'";
+
+// A query parameter's value, or `fallback` when it is not given.
+std::string param_or(const httplib::Request& req, const char* name, const std::string& fallback) {
+  return req.has_param(name) ? req.get_param_value(name) : fallback;
+}
+
+// A download (attachment: the browser saves it) or a drawing shown in place (inline), named for
+// the browser's save dialog.
+void send_file(httplib::Response& res, const RunFile& file, const char* disposition = "attachment") {
+  res.status = 200;
+  res.set_header("Content-Disposition", std::string(disposition) + "; filename=\"" + file.filename + "\"");
+  res.set_content(file.body, file.content_type.c_str());
+}
+
+void send_refusal(httplib::Response& res, const RunFileRefusal& e) {
+  using K = RunFileRefusal::Kind;
+  send_error(res, e.kind() == K::bad_request ? gp::ErrorCode::bad_request
+                  : e.kind() == K::not_found ? gp::ErrorCode::not_found
+                                             : gp::ErrorCode::conflict,
+             e.what());
 }
 
 // The answer to an emergency stop: each axis and whether its controller confirmed the stop; an
@@ -280,6 +315,18 @@ void Api::add_routes() {
   // A thread for every connection (http_workers.hpp): an estop never waits for a worker.
   s.new_task_queue = [] { return new ElasticTaskQueue(); };
   s.set_payload_max_length(kMaxBody);
+  // A browser keeps idle connections open, and goniod's stop waits for every connection's thread,
+  // which notices the stop only when its keep-alive wait ends: 1 s instead of httplib's 5 keeps
+  // a SIGTERM with a web page open quick (a reconnect on loopback costs nothing).
+  s.set_keep_alive_timeout(1);
+  s.set_default_headers({{"Content-Security-Policy", kContentSecurityPolicy},
+                         {"X-Content-Type-Options", "nosniff"},
+                         {"X-Frame-Options", "DENY"},
+                         {"Referrer-Policy", "no-referrer"}});
+  // The API's answers are never cached (a status is stale at once); the page's files say their own.
+  s.set_post_routing_handler([](const httplib::Request&, httplib::Response& res) {
+    if (!res.has_header("Cache-Control")) res.set_header("Cache-Control", "no-store");
+  });
   s.set_exception_handler([](const httplib::Request&, httplib::Response& res, std::exception_ptr ep) {
     std::string what = "unexpected error";
     try {
@@ -317,7 +364,9 @@ void Api::add_routes() {
       return R::Handled;
     }
     const bool read = req.method == "GET" || req.method == "HEAD";
-    if (!read) {
+    const bool estop = req.method == "POST" && req.path == "/v1/estop";
+    // [api] estop_needs_token = false: a stop anyone who reaches goniod may press (docs/safety.md).
+    if (!read && !(estop && !rig_.api.estop_needs_token)) {
       const std::string header = req.get_header_value("Authorization");
       const std::string prefix = "Bearer ";
       if (header.rfind(prefix, 0) != 0 || !same_token(header.substr(prefix.size()), token_)) {
@@ -328,7 +377,7 @@ void Api::add_routes() {
       }
     }
     const bool chunked = req.get_header_value("Transfer-Encoding").find("chunked") != std::string::npos;
-    if (req.method == "POST" && req.path == "/v1/estop") {
+    if (estop) {
       // At once, with whatever body or none (curl -d sends a form, a panic button may send
       // anything): the body is not even read. Then the connection cannot carry another request.
       estop_reply(res, scheduler_.emergency_stop());
@@ -391,7 +440,10 @@ void Api::add_routes() {
     m.last_point = st.progress.last_point;
     m.reason = st.reason;
     m.estopped = st.estopped;
-    send(res, 200, m);
+    json body = m;
+    // Where a live client starts following: GET /v1/events?after=last_event_id sends what happens next.
+    body["last_event_id"] = store_.last_event_id();
+    send(res, 200, body);
   });
   s.Get("/v1/rig", [this](const httplib::Request&, httplib::Response& res) { send(res, 200, gp::to_json(rig_)); });
   // Lists come in pages (PageSpec); the store reads one row more than the page to know whether
@@ -570,6 +622,83 @@ void Api::add_routes() {
     json list = json::array();
     for (const auto& f : store_.fits(*id)) list.push_back(fit_json(f));
     send(res, 200, json{{"run_id", *id}, {"fits", list}});
+  });
+  // Downloads and drawings of a stored run (run_files.hpp): the exports and plot gonioctl writes,
+  // and a fit's predicted curve evaluated by analysis, for the web page and for scripts alike.
+  auto run_file = [this](const httplib::Request& req, httplib::Response& res, auto&& make) {
+    const auto id = find_run(req, res, store_);
+    if (!id) return;
+    try {
+      make(*id);
+    } catch (const RunFileRefusal& e) {
+      send_refusal(res, e);
+    } catch (const std::invalid_argument& e) {  // svg_to_png in a build without cairo
+      send_error(res, gp::ErrorCode::internal, e.what());
+    }
+  };
+  s.Get(R"(/v1/runs/([^/]+)/export)", [this, run_file](const httplib::Request& req, httplib::Response& res) {
+    run_file(req, res, [&](std::int64_t id) {
+      ExportQuery q;
+      q.format = param_or(req, "format", q.format);
+      q.side = param_or(req, "side", "");
+      if (req.has_param("incidence")) {
+        const std::string text = req.get_param_value("incidence");
+        char* end = nullptr;
+        const double v = std::strtod(text.c_str(), &end);
+        if (text.empty() || *end != '\0' || !std::isfinite(v) || v < -90 || v > 90)
+          throw RunFileRefusal(RunFileRefusal::Kind::bad_request,
+                               "'incidence' must be theta_i in degrees, -90 to 90 (e.g. 30), not '" + echo(text) + "'");
+        q.incidence = v;
+      }
+      send_file(res, export_run(store_, id, q));
+    });
+  });
+  s.Get(R"(/v1/runs/([^/]+)/plot)", [this, run_file](const httplib::Request& req, httplib::Response& res) {
+    run_file(req, res, [&](std::int64_t id) {
+      PlotQuery q;
+      q.format = param_or(req, "format", q.format);
+      q.side = param_or(req, "side", q.side);
+      q.fit = param_or(req, "fit", q.fit);
+      send_file(res, plot_run(store_, id, q), "inline");
+    });
+  });
+  s.Get(R"(/v1/runs/([^/]+)/fits/([^/]+)/curve)", [this, run_file](const httplib::Request& req, httplib::Response& res) {
+    run_file(req, res, [&](std::int64_t id) {
+      const std::string fit_text = req.matches[2];
+      const auto fit_id = parse_run_id(fit_text);
+      if (!fit_id)
+        throw RunFileRefusal(RunFileRefusal::Kind::bad_request,
+                             "fit id '" + echo(fit_text) + "' is not a positive whole number (GET /v1/runs/" +
+                                 std::to_string(id) + "/fits lists them)");
+      CurveQuery q;
+      q.model = param_or(req, "model", "");
+      if (req.has_param("step")) {
+        const std::string text = req.get_param_value("step");
+        char* end = nullptr;
+        q.step = std::strtod(text.c_str(), &end);
+        if (text.empty() || *end != '\0' || !std::isfinite(q.step))
+          throw RunFileRefusal(RunFileRefusal::Kind::bad_request,
+                               "'step' must be a number of degrees, 0.05 to 10 (default 0.5), not '" + echo(text) + "'");
+      }
+      send(res, 200, fit_curve(store_, id, *fit_id, q));
+    });
+  });
+  // The web page (docs/web.md): files compiled into goniod, revalidated by ETag on every load
+  // (no-cache), so a new goniod's page is never mixed with an old one's scripts.
+  s.Get(R"(/|/web/.+)", [](const httplib::Request& req, httplib::Response& res) {
+    for (const web::Asset& a : web::assets()) {
+      if (a.path != req.path) continue;
+      res.set_header("Cache-Control", "no-cache");
+      res.set_header("ETag", std::string(a.etag));
+      if (req.get_header_value("If-None-Match") == a.etag) {
+        res.status = 304;
+        return;
+      }
+      res.status = 200;
+      res.set_content(std::string(a.body), std::string(a.content_type).c_str());
+      return;
+    }
+    send_error(res, gp::ErrorCode::not_found, "no such file: " + echo(req.path) + " (the page is at /)");
   });
   s.Post("/v1/estop", [this](const httplib::Request&, httplib::Response& res) {
     // Taken in the pre-routing handler, before the body is read; this route only keeps the

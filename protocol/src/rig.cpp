@@ -436,12 +436,13 @@ Rig read_rig(const TomlTable& root) {
     if (rig.storage.path.empty()) in->fail("path", "empty storage path", "give the SQLite database file");
   }
 
-  if (const auto in = root.table("api", {"listen", "token_file"})) {
+  if (const auto in = root.table("api", {"listen", "token_file", "estop_needs_token"})) {
     rig.api.listen = in->string("listen", rig.api.listen);
     if (!valid_host_port(rig.api.listen))
       in->fail("listen", "listen = \"" + rig.api.listen + "\" is not host:port", "write it as \"127.0.0.1:8750\"");
     rig.api.token_file = in->string("token_file", rig.api.token_file);
     if (rig.api.token_file.empty()) in->fail("token_file", "empty token_file", "give the bearer token's file");
+    rig.api.estop_needs_token = in->boolean("estop_needs_token", rig.api.estop_needs_token);
   }
 
   if (const auto in = root.table("planner", {"max_points"})) {
@@ -543,7 +544,8 @@ nlohmann::ordered_json rig_json(const Rig& rig) {
   sample["isotropic"] = rig.sample.isotropic;
   j["sample"] = sample;
   j["storage"] = {{"path", rig.storage.path}};
-  j["api"] = {{"listen", rig.api.listen}, {"token_file", rig.api.token_file}};
+  j["api"] = {{"listen", rig.api.listen}, {"token_file", rig.api.token_file},
+              {"estop_needs_token", rig.api.estop_needs_token}};
   j["planner"] = {{"max_points", rig.planner.max_points}};
   return j;
 }

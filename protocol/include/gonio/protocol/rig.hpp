@@ -131,6 +131,9 @@ struct StorageConfig {
 struct ApiConfig {
   std::string listen = "127.0.0.1:8750";
   std::string token_file = "goniod.token";
+  // POST /v1/estop refused without the token (docs/safety.md); false: a stop anyone who can reach
+  // goniod may press, from the web page without the token too.
+  bool estop_needs_token = true;
   bool operator==(const ApiConfig&) const = default;
 };
 

@@ -13,6 +13,7 @@ packages=(
   python3 python3-pymodbus python3-serial-asyncio python3-numpy python3-scipy
   libsystemd-dev clang libclang-rt-14-dev
   libcairo2-dev
+  libjs-dygraphs chromium chromium-driver python3-selenium
 )
 
 missing=()

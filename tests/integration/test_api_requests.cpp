@@ -141,7 +141,8 @@ std::vector<Case> malformed(const std::string& plan) {
       // Unknown paths and methods.
       {"unknown path", "GET", "/v1/nothing", "", "", false, false, 404, "not_found", "no such endpoint: GET /v1/nothing"},
       {"unknown version", "GET", "/v2/status", "", "", false, false, 404, "not_found", "no such endpoint"},
-      {"root", "GET", "/", "", "", false, false, 404, "not_found", "no such endpoint"},
+      // "/" is the web page since issue 14 (tests/web); the page's folder itself is no endpoint.
+      {"the page's folder", "GET", "/web", "", "", false, false, 404, "not_found", "no such endpoint: GET /web"},
       {"unknown POST path", "POST", "/v1/runs/1/restart", "", "", true, false, 404, "not_found", "POST /v1/runs/1/restart"},
       {"DELETE a run", "DELETE", "/v1/runs/1", "", "", true, false, 405, "method_not_allowed", "DELETE is not allowed on /v1/runs/1 (allowed: GET)"},
       {"PUT the status", "PUT", "/v1/status", "{}", "application/json", true, true, 405, "method_not_allowed", "PUT is not allowed"},

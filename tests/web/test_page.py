@@ -10,6 +10,7 @@ in its last draw; samples: the stored samples the page has read). Every wait is 
 
 import argparse
 import os
+import re
 import shutil
 import sys
 import tempfile
@@ -135,6 +136,11 @@ class WebPage(unittest.TestCase):
         self.wait("every sample and the fit on the plot",
                   lambda: self.stats()["plotted"] == 23 and self.stats()["fitLines"] == 2)
         print(f"page load to a full plot with its fit: {time.monotonic() - started:.2f} s", flush=True)
+        # Hovering the plot: dygraphs' highlight runs too (its legend plugin would write style
+        # attributes the policy refuses; the page draws its own hover line instead).
+        from selenium.webdriver.common.action_chains import ActionChains
+        ActionChains(self.browser).move_to_element(self.find("plot")).perform()
+        self.wait("the hover line", lambda: "theta_o" in self.text("plot-hover"))
         entries = self.console()
         self.assertEqual(self.errors(entries), [], "console errors (CSP violations count)")
         self.assertFalse([e for e in entries if "Content Security Policy" in e["message"]], entries)
@@ -198,6 +204,7 @@ class WebPage(unittest.TestCase):
         self.assertGreaterEqual(len(between), 3, f"too few steps seen while it ran: {seen}")
         print(f"plotted counts seen during the sweep: {seen}", flush=True)
         self.wait("the progress to say done", lambda: "23 of 23 points" in self.text("progress-text"))
+        self.assertIn("23 of 23 points stored", self.text("run-summary"))
         self.assertIn("range", self.text("live-detector"))
         self.assertRegex(self.text("live-axes"), r"sample -?\d+\.\d{3} deg")
         # A fit from the page: its table and its curve on the plot.
@@ -230,6 +237,11 @@ class WebPage(unittest.TestCase):
         run = rig.submit(read(PLAN_LONG), "long.toml")
         self.open_page(rig, token=rig.token, run=run)
         self.running_with_points(rig, run)
+        # The run's head and progress follow the point events, not only its state changes.
+        self.wait("the head to count the plotted points", lambda: (lambda m: m and int(m.group(1)) >= 2)(
+            re.search(r"(\d+) of 41 points stored", self.text("run-summary"))))
+        self.wait("the progress to count them", lambda: (lambda m: m and int(m.group(1)) >= 2)(
+            re.search(r"^(\d+) of 41 points; rig time", self.text("progress-text"))))
         self.wait("pause to be offered", lambda: self.find("pause").is_enabled())
         self.find("pause").click()
         rig.wait_for_state(run, {"paused"}, 20)
@@ -310,8 +322,11 @@ class WebPage(unittest.TestCase):
         open_rig = self.rig(time_scale=4, api_table='listen = "127.0.0.1:8750"\ntoken_file = "goniod.token"\n'
                                                      'estop_needs_token = false')
         self.assertFalse(open_rig.get("/v1/rig")[1]["api"]["estop_needs_token"])
+        # The page is open before the run exists: it follows the run that starts.
+        self.open_page(open_rig)
+        self.assertEqual(self.text("run-title"), "")
         run = open_rig.submit(read(PLAN_LONG), "long.toml")
-        self.open_page(open_rig, run=run)
+        self.wait(f"the page to follow run {run}", lambda: self.text("run-title").startswith(f"run {run}:"))
         self.running_with_points(open_rig, run)
         self.assertFalse(self.find("pause").is_enabled())
         self.assertTrue(self.find("estop").is_enabled())

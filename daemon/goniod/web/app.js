@@ -25,7 +25,7 @@ const S = {
   open: null,
   statusTimer: null,
   // For the tests and the bench (tests/web, bench/bench_web.py): what the plot holds.
-  stats: { plotted: 0, samples: 0, fitLines: 0, plottedAt: {}, draws: 0 },
+  stats: { plotted: 0, samples: 0, fitLines: 0, plottedAt: {}, draws: 0, readyAt: 0 },
 };
 window.gonio = S.stats;
 
@@ -198,6 +198,13 @@ function onEvent(message) {
   if (e.kind === 'estop') showEstopEvent(e);
   scheduleStatus();
   updateRunRow(e);
+  // A run that starts is followed unless the operator chose one (the address names it) that
+  // still goes on: a page left open on the rig shows the sweep under way.
+  if (e.kind === 'state' && e.run_id && e.data && e.data.state === 'running' && (!S.open ||
+      (S.open.id !== e.run_id && !routeFromHash() && S.open.run && FINAL.has(S.open.run.state)))) {
+    openRun(e.run_id).catch(() => {});
+    return;
+  }
   const o = S.open;
   if (!o || !(e.run_id === o.id || e.run_id === 0)) return;
   if (e.id && e.id <= o.lastRunEventId) return;
@@ -207,7 +214,11 @@ function onEvent(message) {
   if (e.run_id !== o.id) return;
   if (e.kind === 'point') {
     o.progress = e.data;
-    renderProgress(o);
+    if (o.run && e.data && e.data.done > o.run.samples) {
+      o.run.samples = e.data.done;
+      o.run.cursor = e.data.done;
+    }
+    if (o.run) renderRunHead(o);
     loadSamples(o).catch(() => {});
   } else if (e.kind === 'state' || e.kind === 'estop') {
     refreshRun(o).catch(() => {});
@@ -595,15 +606,20 @@ function renderProgress(o) {
   if (!o.run) return;
   const st = S.status;
   const live = st && st.run_id === o.id && !FINAL.has(o.run.state);
-  const done = live ? st.points_done : o.run.samples;
+  // The newest of the status and the last point event (the status is read after the event, and
+  // may be older than it): points only ever get stored, so the larger count is the current one.
+  const p = o.progress;
+  const fresher = live && p && p.done > st.points_done;
+  const done = Math.max(live ? st.points_done : 0, o.run.samples, p ? p.done : 0);
   const total = live ? st.points_total || o.run.points : o.run.points;
   const bar = $('progress');
   bar.max = Math.max(total, 1);
   bar.value = done;
   let text = `${done} of ${total} points`;
   if (live) {
-    const left = o.progress && o.progress.estimated_left !== undefined ? o.progress.estimated_left : st.estimated_left;
-    text += `; rig time ${duration(st.rig_time)}, about ${duration(left)} left (${st.state})`;
+    const rigTime = fresher ? p.rig_time : st.rig_time;
+    const left = fresher || (p && p.done === st.points_done) ? p.estimated_left : st.estimated_left;
+    text += `; rig time ${duration(rigTime)} since goniod took the run, about ${duration(left)} left (${st.state})`;
   }
   $('progress-text').textContent = text;
 }
@@ -901,6 +917,7 @@ async function start() {
   renderControls();
   if (S.runs.rows.length) await showRuns(S.runs.after);
   else await showLatestRuns();
+  if (!S.stats.readyAt) S.stats.readyAt = performance.now();  // the bench's page load (bench_web.py)
   const wanted = routeFromHash() || (S.status && S.status.run_id) ||
       (S.runs.rows.length ? S.runs.rows[S.runs.rows.length - 1].id : null);
   if (S.open && S.open.id === wanted) await catchUp(S.open);

@@ -268,6 +268,16 @@ class WebPage(unittest.TestCase):
         run = rig.submit(read(PLAN_LONG), "long.toml")
         self.open_page(rig, token=rig.token, run=run)
         self.running_with_points(rig, run)
+        # A second page in the same browser shares the first one's event stream (a browser opens
+        # only 6 connections to one address): it shows the stop from the events the first passes on.
+        first = self.browser.current_window_handle
+        self.browser.switch_to.new_window("window")
+        second = self.browser.current_window_handle
+        self.browser.get(rig.url + "/")
+        self.wait("the second page to read the rig", lambda: "single-interface" in self.text("rig-name"))
+        self.wait("the second page to share the stream", lambda: self.js("return window.gonio.stream") == "shared")
+        self.browser.switch_to.window(first)
+        self.assertEqual(self.js("return window.gonio.stream"), "own")
         axes = rig.axes()
         self.find("estop").click()  # one click, no confirmation
         stops = self.wait("an estop row for every axis in gonio-sim's log",
@@ -286,6 +296,12 @@ class WebPage(unittest.TestCase):
         self.js("window.scrollTo(0, 0)")
         self.shot("web-estop-1280x800")
         self.assertEqual(self.errors(self.console()), [])
+        self.browser.switch_to.window(second)
+        self.wait("the stop on the second page", lambda: "every axis confirmed" in self.text("estop-result"))
+        self.wait("its header to say so", lambda: self.text("daemon-state") == "EMERGENCY STOP")
+        self.assertEqual(self.errors(self.console()), [])
+        self.browser.close()
+        self.browser.switch_to.window(first)
 
     def test_5_a_read_only_page_refuses_controls(self):
         rig = self.rig(time_scale=4)

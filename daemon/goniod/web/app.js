@@ -25,7 +25,7 @@ const S = {
   open: null,
   statusTimer: null,
   // For the tests and the bench (tests/web, bench/bench_web.py): what the plot holds.
-  stats: { plotted: 0, samples: 0, fitLines: 0, plottedAt: {}, draws: 0, readyAt: 0 },
+  stats: { plotted: 0, samples: 0, fitLines: 0, plottedAt: {}, draws: 0, readyAt: 0, stream: '' },
 };
 window.gonio = S.stats;
 
@@ -175,15 +175,43 @@ function renderConnection() {
 
 // The live stream (GET /v1/events): EventSource reconnects by itself and sends Last-Event-ID, so
 // goniod sends what the page missed. A refusal (503: every stream taken) closes it: retried here.
+// The tabs of one browser share one stream: a browser opens at most 6 connections to one address,
+// and a stream per tab would starve the sixth tab's requests. The tab holding the lock (Web Locks)
+// follows goniod and passes each event on (BroadcastChannel); when it closes, another tab takes
+// the lock and follows from the last id it saw. Where the browser has no locks (plain http to a
+// remote address is not a secure context), each tab follows on its own.
+let channel = null;
+let leader = false;
+
 function follow() {
+  if (!channel && 'BroadcastChannel' in window && navigator.locks) {
+    channel = new BroadcastChannel('gonio-events');
+    channel.onmessage = (m) => onEvent({ data: m.data });
+    S.stats.stream = 'shared';
+    navigator.locks.request('gonio-events', () => new Promise(() => {  // held until the tab closes
+      leader = true;
+      S.stats.stream = 'own';
+      openStream();
+    })).catch(() => {});
+    return;
+  }
+  if (!channel) S.stats.stream = 'own';
+  if (!channel || leader) openStream();
+}
+
+function openStream() {
   if (S.es && S.es.readyState !== EventSource.CLOSED) return;
   const es = new EventSource(`/v1/events?after=${S.lastEventId}`);
   S.es = es;
-  for (const kind of EVENT_KINDS) es.addEventListener(kind, onEvent);
+  const pass = (message) => {
+    if (channel) channel.postMessage(message.data);  // not to this tab itself
+    onEvent(message);
+  };
+  for (const kind of EVENT_KINDS) es.addEventListener(kind, pass);
   es.onerror = () => {
     if (es.readyState === EventSource.CLOSED) {
       S.es = null;
-      setTimeout(follow, 5000);
+      setTimeout(openStream, 5000);
     }
     // Is goniod gone, or only the stream? The status says, and starts the probe if needed.
     api('/v1/status').catch(() => {});
@@ -196,7 +224,8 @@ function onEvent(message) {
   if (e.id && e.id <= S.lastEventId) return;  // seen (a reconnect's catch-up overlaps nothing, but be sure)
   if (e.id) S.lastEventId = e.id;
   if (e.kind === 'estop') showEstopEvent(e);
-  scheduleStatus();
+  if (e.kind === 'point') pointIntoStatus(e);
+  else scheduleStatus();  // a point's event carries the progress: no GET /v1/status per point
   updateRunRow(e);
   // A run that starts is followed unless the operator chose one (the address names it) that
   // still goes on: a page left open on the rig shows the sweep under way.
@@ -373,6 +402,18 @@ function scheduleStatus() {
     S.statusTimer = null;
     await loadStatus().catch(() => {});
   }, 250);
+}
+
+// The progress a point's event carries (done, total, rig time, time left) into the status the
+// page last read, which is otherwise read again only on other events and every 5 s: with pages
+// open, goniod answers one request per page and point (the new samples), not two.
+function pointIntoStatus(e) {
+  const st = S.status;
+  const d = e.data || {};
+  if (!st || st.run_id !== e.run_id || !(d.done > st.points_done)) return;
+  Object.assign(st, { points_done: d.done, points_total: d.total ?? st.points_total, last_point: d.point ?? st.last_point,
+                      rig_time: d.rig_time ?? st.rig_time, estimated_left: d.estimated_left ?? st.estimated_left });
+  renderStatus();
 }
 
 async function loadStatus() {

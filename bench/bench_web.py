@@ -146,6 +146,10 @@ def main():
           f"{args.pages} pages (overhead {1000 * (cpu1 / n1 - cpu0 / n0):+.2f} ms per point)")
     print(f"  wall time per point: {1000 * wall0 / n0:.1f} ms with no page, {1000 * wall1 / n1:.1f} ms with "
           f"{args.pages} pages")
+    # goniod polls the axes on the wall clock: a sweep slowed by the browsers sharing the cores
+    # costs goniod more CPU per point without any request; its CPU per wall second tells them apart.
+    print(f"  goniod CPU per wall second: {100 * cpu0 / wall0:.1f} % with no page, {100 * cpu1 / wall1:.1f} % with "
+          f"{args.pages} pages (machine load {open('/proc/loadavg').read().split()[0]} on {os.cpu_count()} cores)")
     return 0 if not missing else 1
 
 

@@ -12,6 +12,7 @@ import argparse
 import os
 import re
 import shutil
+import signal
 import sys
 import tempfile
 import time
@@ -302,6 +303,19 @@ class WebPage(unittest.TestCase):
         self.assertEqual(self.errors(self.console()), [])
         self.browser.close()
         self.browser.switch_to.window(first)
+        # A stop no controller confirms (gonio-sim gone, as a rig without power) is shown as the
+        # API answers it: each axis NOT confirmed, with what to do by hand.
+        rig.sim.stop(signal.SIGKILL)
+        self.find("estop").click()
+        banner = self.wait("the unconfirmed stop", lambda: "NOT confirmed" in self.text("estop-result")
+                           and self.text("estop-result"))
+        for axis in axes:
+            self.assertIn(f"{axis}: NOT confirmed - stop {axis} by hand", banner)
+        self.assertRegex(banner, r"^Emergency stop NOT confirmed: stop (sample, detector|detector, sample) by hand")
+        self.assertIn("link is down", banner)  # goniod's reason, under each axis
+        self.assertIn("bad", self.find("estop-result").get_attribute("class"))
+        self.js("window.scrollTo(0, 0)")
+        self.shot("web-estop-unconfirmed-1280x800")
 
     def test_5_a_read_only_page_refuses_controls(self):
         rig = self.rig(time_scale=4)

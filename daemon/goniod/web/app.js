@@ -371,14 +371,20 @@ function renderEstopReply(r) {
   const axes = (r.data && r.data.axes) || [];
   const confirmed = r.data && r.data.confirmed;
   banner.className = confirmed ? 'banner good' : 'banner bad';
+  // The headline says what to do; goniod's whole message stays below each unconfirmed axis.
+  const unconfirmed = axes.filter((a) => !a.confirmed).map((a) => a.axis);
   banner.append(el('span', confirmed
       ? `Emergency stop at ${new Date().toLocaleTimeString()}: every axis confirmed its stop. Resuming the run re-homes the axes.`
-      : `Emergency stop NOT confirmed by every axis: ${errorText(r)}`));
+      : unconfirmed.length
+        ? `Emergency stop NOT confirmed: stop ${unconfirmed.join(', ')} by hand, with the controller's stop input or its motor power.`
+        : `Emergency stop NOT confirmed: ${errorText(r)}`));
   const list = el('ul');
   for (const a of axes) {
     const ms = a.seconds !== undefined ? ` (${(a.seconds * 1000).toFixed(1)} ms)` : '';
-    const line = a.confirmed ? `${a.axis}: stopped${ms}` : `${a.axis}: NOT confirmed (${a.error || 'no reply'}) - ${a.action || 'stop it by hand'}`;
-    list.append(el('li', line, a.confirmed ? '' : 'unconfirmed'));
+    const li = el('li', a.confirmed ? `${a.axis}: stopped${ms}` : `${a.axis}: NOT confirmed - ${a.action || 'stop it by hand'}`,
+                  a.confirmed ? '' : 'unconfirmed');
+    if (!a.confirmed) li.append(el('div', a.error || 'the controller did not answer', 'detail'));
+    list.append(li);
   }
   banner.append(list);
 }

@@ -175,6 +175,15 @@ class WebPage(unittest.TestCase):
     def test_2_a_sweep_fills_the_plot_point_by_point(self):
         rig = self.rig(time_scale=8)
         self.open_page(rig, token=rig.token)
+        # A plan the rig refuses: goniod's message, with its file:line:column, and nothing to queue.
+        bad = os.path.join(rig.dir, "bad-plan.toml")
+        with open(bad, "w") as f:
+            f.write("[plan]\nname = 3\n")
+        self.find("plan-file").send_keys(bad)
+        self.find("plan-check").click()
+        refusal = self.wait("the plan's refusal", lambda: "refused" in self.text("plan-result") and self.text("plan-result"))
+        self.assertRegex(refusal, r"bad-plan\.toml:2:\d+: ")
+        self.assertFalse(self.find("plan-queue").is_enabled())
         # The plan goes through the page: its check and estimate first, then it is queued.
         self.find("plan-file").send_keys(PLAN_TWO)
         self.find("plan-check").click()
@@ -226,7 +235,8 @@ class WebPage(unittest.TestCase):
             self.assertIn("filename=", head.get("Content-Disposition", ""), href)
         csv = rig.get(f"/v1/runs/{run}/export?format=csv", raw=True)[1].decode()
         self.assertEqual(len([l for l in csv.splitlines() if l and not l.startswith("#")]), 1 + 23)
-        self.assertEqual(self.errors(self.console()), [])
+        # The refused plan's 422 is the one console error (the browser logs every failed request).
+        self.assertEqual([e for e in self.errors(self.console()) if "status of 422" not in e["message"]], [])
         self.js("window.scrollTo(0, 0)")
         self.shot("web-1280x800")
         self.viewport(820, 1180)
@@ -277,6 +287,7 @@ class WebPage(unittest.TestCase):
         self.browser.get(rig.url + "/")
         self.wait("the second page to read the rig", lambda: "single-interface" in self.text("rig-name"))
         self.wait("the second page to share the stream", lambda: self.js("return window.gonio.stream") == "shared")
+        self.assertIn("read-only", self.text("token-state"))  # the token is kept for its own tab only
         self.browser.switch_to.window(first)
         self.assertEqual(self.js("return window.gonio.stream"), "own")
         axes = rig.axes()

@@ -217,7 +217,9 @@ class WebPage(unittest.TestCase):
         self.assertIn("23 of 23 points stored", self.text("run-summary"))
         self.assertIn("range", self.text("live-detector"))
         self.assertRegex(self.text("live-axes"), r"sample -?\d+\.\d{3} deg")
-        # A fit from the page: its table and its curve on the plot.
+        # A fit from the page: its table and its curve on the plot; normal incidence unless chosen.
+        self.assertEqual(self.js("return document.getElementById('fit-incidence').selectedOptions[0].textContent"), "0 deg")
+        self.assertIn("30 deg", self.text("fit-incidence"))  # as the plan wrote it, not 29.999999999999996
         self.find("fit-start").click()
         self.wait("the fit's table", lambda: self.js("return document.querySelectorAll('#fit-table tbody tr').length") == 3)
         table = self.text("fit-table")
@@ -239,6 +241,9 @@ class WebPage(unittest.TestCase):
         self.assertEqual([e for e in self.errors(self.console()) if "status of 422" not in e["message"]], [])
         self.js("window.scrollTo(0, 0)")
         self.shot("web-1280x800")
+        self.js("document.getElementById('fit-table').scrollIntoView()")  # below the fold: fit, downloads, events
+        self.shot("web-1280x800-fit")
+        self.js("window.scrollTo(0, 0)")
         self.viewport(820, 1180)
         self.wait("the plot at tablet width", lambda: self.stats()["plotted"] == 23)
         self.shot("web-820x1180")

@@ -822,11 +822,13 @@ function renderFitChoices(o) {
   if ([...select.options].map((x) => x.value).join() === want.join()) return;
   const keep = select.value;
   select.replaceChildren(...want.map((v) => {
-    const opt = el('option', v === 'all' ? 'every incidence' : `${v} deg`);
+    const opt = el('option', v === 'all' ? 'every incidence' : `${planned(v)} deg`);  // the value: as stored
     opt.value = v;
     return opt;
   }));
-  select.value = want.includes(keep) ? keep : (incidences.includes(0) ? '0' : want[want.length > 1 ? 1 : 0]);
+  // Normal incidence (the paper's protocol) until the operator picks another.
+  const chosen = select.dataset.chosen === 'yes' && want.includes(keep);
+  select.value = chosen ? keep : (incidences.includes(0) ? '0' : want[want.length > 1 ? 1 : 0]);
 }
 
 async function startFit() {
@@ -996,6 +998,7 @@ function wire() {
   $('plan-queue').addEventListener('click', () => queuePlan().catch(() => {}));
   $('plan-file').addEventListener('change', () => { S.checkedPlan = null; $('plan-result').textContent = ''; renderControls(); });
   $('fit-start').addEventListener('click', () => startFit().catch(() => {}));
+  $('fit-incidence').addEventListener('change', () => { $('fit-incidence').dataset.chosen = 'yes'; });
   $('fit-choice').addEventListener('change', () => {
     if (!S.open) return;
     S.open.fitId = Number($('fit-choice').value);

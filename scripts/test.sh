@@ -89,7 +89,7 @@ stage_build() {
   run_ctest build
 }
 
-umockdev_tests='^Usbtmc'  # detector_usbtmc_test's cases (Usbtmc/..., UsbtmcDevice.*)
+umockdev_tests='^(Usbtmc|Thorlabs)'  # the tests under umockdev-wrapper: detector_usbtmc_test (Usbtmc/..., UsbtmcDevice.*), detector_thorlabs_test (Thorlabs.*)
 configure_asan() { configure build-asan -DGONIO_SANITIZE=ON -DGONIO_BENCH=OFF "${sanitizer_flags[@]}"; }
 
 stage_asan() {

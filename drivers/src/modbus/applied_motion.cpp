@@ -12,26 +12,6 @@
 namespace gonio::drivers::modbus {
 namespace {
 
-DeviceError make_error(ErrorKind kind, std::string message) {
-  DeviceError e;
-  e.kind = kind;
-  e.message = std::move(message);
-  return e;
-}
-
-std::optional<std::int64_t> whole(double value, double lo, double hi) {
-  if (!std::isfinite(value)) return std::nullopt;
-  const double r = std::round(value);
-  if (r < lo || r > hi) return std::nullopt;
-  return static_cast<std::int64_t>(r);
-}
-
-std::string number(double value) {
-  char buffer[32];
-  std::snprintf(buffer, sizeof buffer, "%.6g", value);
-  return buffer;
-}
-
 std::string hex(std::uint32_t value, int digits) {
   char buffer[16];
   std::snprintf(buffer, sizeof buffer, "0x%0*X", digits, static_cast<unsigned>(value));

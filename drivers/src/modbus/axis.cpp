@@ -8,29 +8,16 @@
 
 #include "gonio/drivers/modbus_axis.hpp"
 
+#include "families.hpp"
+
 namespace gonio::drivers::modbus {
 
 namespace {
-
-DeviceError make_error(ErrorKind kind, std::string message) {
-  DeviceError e;
-  e.kind = kind;
-  e.message = std::move(message);
-  return e;
-}
 
 std::string degrees(double radians) {
   char buffer[48];
   std::snprintf(buffer, sizeof buffer, "%.6g deg", radians * 180.0 / std::numbers::pi);
   return buffer;
-}
-
-// Round to the nearest whole number and check it fits in [lo, hi]; nullopt when it does not.
-std::optional<std::int64_t> whole(double value, double lo, double hi) {
-  if (!std::isfinite(value)) return std::nullopt;
-  const double r = std::round(value);
-  if (r < lo || r > hi) return std::nullopt;
-  return static_cast<std::int64_t>(r);
 }
 
 constexpr double kInt32Min = static_cast<double>(std::numeric_limits<std::int32_t>::min());

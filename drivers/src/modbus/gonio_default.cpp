@@ -10,27 +10,6 @@
 namespace gonio::drivers::modbus {
 namespace {
 
-DeviceError make_error(ErrorKind kind, std::string message) {
-  DeviceError e;
-  e.kind = kind;
-  e.message = std::move(message);
-  return e;
-}
-
-// Round to the nearest whole number and check it fits in [lo, hi]; nullopt when it does not.
-std::optional<std::int64_t> whole(double value, double lo, double hi) {
-  if (!std::isfinite(value)) return std::nullopt;
-  const double r = std::round(value);
-  if (r < lo || r > hi) return std::nullopt;
-  return static_cast<std::int64_t>(r);
-}
-
-std::string number(double value) {
-  char buffer[32];
-  std::snprintf(buffer, sizeof buffer, "%.6g", value);
-  return buffer;
-}
-
 class GonioDefault final : public ControllerFamily {
  public:
   GonioDefault(const profile::ControllerProfile& p, profile::GonioDefaultMap map, double steps_per_radian)

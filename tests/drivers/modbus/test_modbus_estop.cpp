@@ -24,6 +24,7 @@
 #include <vector>
 
 #include "gonio/drivers/modbus_axis.hpp"
+#include "axis_settings.hpp"
 #include "test_server.hpp"
 #include "controller_profiles.hpp"
 
@@ -43,17 +44,7 @@ constexpr double kDeg = std::numbers::pi / 180.0;
 // must not wait for, far above the fraction of a millisecond it takes.
 constexpr auto kBound = 500ms;
 
-AxisSettings settings() {
-  AxisSettings s;
-  s.speed = 30.0 * kDeg;
-  s.acceleration = 60.0 * kDeg;
-  s.soft_min = -185.0 * kDeg;
-  s.soft_max = 185.0 * kDeg;
-  s.backlash = 0.02 * kDeg;
-  s.backlash_side = +1;
-  s.in_position_window = 0.005 * kDeg;
-  return s;
-}
+AxisSettings settings() { return gonio::test::example_axis_settings(); }
 
 LinkOptions options(std::chrono::milliseconds response_timeout, std::chrono::milliseconds backoff) {
   LinkOptions o;

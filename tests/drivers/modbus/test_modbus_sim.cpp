@@ -8,6 +8,7 @@
 #include <thread>
 
 #include "gonio/drivers/modbus_axis.hpp"
+#include "axis_settings.hpp"
 #include "gonio/sim/axis_model.hpp"
 #include "gonio/sim/faults.hpp"
 #include "gonio/sim/modbus_server.hpp"
@@ -43,17 +44,7 @@ sim::SimAxisConfig axis_config() {
   return c;
 }
 
-AxisSettings settings() {
-  AxisSettings s;
-  s.speed = 30.0 * kDeg;
-  s.acceleration = 60.0 * kDeg;
-  s.soft_min = -185.0 * kDeg;
-  s.soft_max = 185.0 * kDeg;
-  s.backlash = 0.02 * kDeg;
-  s.backlash_side = +1;
-  s.in_position_window = 0.005 * kDeg;
-  return s;
-}
+AxisSettings settings() { return gonio::test::example_axis_settings(); }
 
 // One simulated axis behind gonio-sim's server, and the driver on one link to it.
 struct SimRig {

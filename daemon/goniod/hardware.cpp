@@ -286,6 +286,10 @@ EstopReport Hardware::emergency_stop() {
     }
     r.seconds = std::chrono::duration<double>(std::chrono::steady_clock::now() - t0).count();
   };
+  // Every axis refuses new moves first: on one link the stops go out in a row, and a move of the
+  // second axis must not slip in while the first one's stop is on the wire.
+  for (auto& axis : axes_)
+    if (axis) axis->hold_for_emergency_stop();
   // One thread a link: a stop never waits for another controller's. On one link the stops go
   // out in a row (they share the wire), in the rig file's order.
   std::vector<std::vector<std::size_t>> by_link(links_.size() + 1);

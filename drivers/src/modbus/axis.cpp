@@ -266,6 +266,11 @@ Status ModbusAxis::stop() {
   return st;
 }
 
+void ModbusAxis::hold_for_emergency_stop() {
+  estopped_.store(true);
+  if (link_) link_->hold_writes(unit_);
+}
+
 Status ModbusAxis::emergency_stop() {
   if (!link_) {
     return make_error(ErrorKind::invalid_argument,
@@ -275,8 +280,7 @@ Status ModbusAxis::emergency_stop() {
   // No lock: the hold goes first, so a leg or a move racing this on another thread either went
   // out before the stop's write (which stops it) or is refused by the link; a poll in progress
   // sees estopped_ and voids its sequence.
-  estopped_.store(true);
-  link_->hold_writes(unit_);
+  hold_for_emergency_stop();
   const UrgentWrite stop = family_->emergency_stop_write();
   auto st = link_->write_register_urgent(unit_, stop.address, stop.value);
   if (!st) {

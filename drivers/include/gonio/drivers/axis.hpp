@@ -57,6 +57,10 @@ class Axis {
   // axis and why, so the operator can stop it by hand. The axis then refuses move_to and home
   // (and commands nothing else) until release_emergency_stop(), the operator's resume.
   virtual Status emergency_stop() = 0;
+  // emergency_stop()'s first step alone, for a caller that stops several axes: from now on the
+  // axis refuses move_to and home and its link holds the axis's pending writes, before any stop
+  // frame goes out, so that no axis starts a move while another axis's stop is on the wire.
+  virtual void hold_for_emergency_stop() = 0;
   virtual void release_emergency_stop() = 0;
   virtual Status clear_faults() = 0;          // clears latched faults (stall, limit, reboot)
 };

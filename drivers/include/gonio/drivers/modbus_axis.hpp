@@ -49,6 +49,7 @@ class ModbusAxis final : public Axis {
   // unit and link and says to stop the axis by hand. The axis then refuses move_to and home, and
   // the link refuses every other write to the unit (a backlash leg, a move racing on another
   // thread), until release_emergency_stop(); reads (poll) stay allowed.
+  void hold_for_emergency_stop() override;
   Status emergency_stop() override;
   void release_emergency_stop() override;
   Status clear_faults() override;  // the family's fault or alarm reset (also a reboot's flag)
